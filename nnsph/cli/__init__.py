@@ -1,0 +1,1 @@
+"""The `nnsph` command line: the only place that parses arguments and paths."""

@@ -1,0 +1,79 @@
+"""``nnsph train``: train the pressure-force network on a dataset folder."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+
+def _parse_hidden(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise typer.BadParameter(f"expected comma-separated integers like 20,20,20, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise typer.BadParameter(f"expected positive layer sizes, got {text!r}")
+    return sizes
+
+
+def train_command(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder (metadata.json + shard-*.h5).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Model folder to write.")],
+    epochs: Annotated[int | None, typer.Option(min=1, help="Epochs in total [default: 300].")] = None,
+    hidden: Annotated[str | None, typer.Option(help="Hidden layer sizes [default: 20,20,20].")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed for initialisation and shuffling [default: 0].")] = None,
+    batch_size: Annotated[int | None, typer.Option(min=1, help="Batch size [default: 1000].")] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate [default: 0.001].")] = None,
+    l2: Annotated[float | None, typer.Option(help="L2 regularisation lambda [default: 0.001].")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run checkpointed in --out (options left out are taken from it).")] = False,
+    threads: Annotated[int | None, typer.Option(min=1, help="torch.set_num_threads (default: torch's choice).")] = None,
+    tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard logs to OUT/tb.")] = True,
+    progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
+) -> None:
+    """Train the per-cell pressure-force network (thesis 4.2-4.3) and write OUT/model.pt."""
+    import torch
+
+    from nnsph.data.dataset import DatasetError
+    from nnsph.nn.modelfile import ModelFileError
+    from nnsph.nn.train import TrainConfig, TrainError, read_checkpoint_config, train
+
+    console = Console(soft_wrap=True)  # long paths stay copy-pasteable
+    if threads is not None:
+        torch.set_num_threads(threads)
+    overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "l2_lambda": l2,
+                 "hidden": _parse_hidden(hidden) if hidden is not None else None}
+    try:
+        base = (read_checkpoint_config(out) if resume else None) or TrainConfig()
+        try:
+            config = replace(base, **{k: v for k, v in overrides.items() if v is not None})
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc)) from None
+        result = train(dataset, out, config, resume=resume, show_progress=progress, tensorboard=tensorboard,
+                       console=console)
+    except (DatasetError, TrainError, ModelFileError) as exc:
+        console.print(f"[red]error:[/red] {exc}", highlight=False)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        console.print(f"[yellow]interrupted[/yellow]; continue with: nnsph train {dataset} --out {out} --resume")
+        raise typer.Exit(130) from None
+
+    console.print(
+        f"[bold]trained[/bold] {len(result.history)} epochs ({result.epochs_this_run} this run) on "
+        f"{result.n_train:,} samples, tested on {result.n_test:,}, in {result.seconds:.1f} s\n"
+        f"  speed: {result.samples_per_s:,.0f} samples/s (optimizer steps), "
+        f"{result.samples_per_s_overall:,.0f} samples/s with per-epoch evaluation\n"
+        f"  final cost per sample: train {result.train_cost:.4e}, test {result.test_cost:.4e}",
+        highlight=False,
+    )
+    if result.n_test == 0:
+        console.print("  [yellow]no test set[/yellow] (the dataset has a single simulation)")
+    console.print("  files: " + ", ".join(str(p) for p in result.files), highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``train`` command to ``app``."""
+    app.command("train")(train_command)

@@ -1,0 +1,272 @@
+"""The trajectory file `DIR/trajectory.h5`: every recorded frame of one simulation run.
+
+Layout (F frames, N particles, positions in length units, lower-left domain corner at (0, 0)):
+
+- datasets `positions`, `velocities`, `pressure_forces` (F, N, 2) float64,
+  `densities`, `pressures` (F, N) float64, `times` (F,) float64 [s],
+  `kinds` (N,) int8 with 0 = fluid, 1 = boundary particle;
+- attributes `scene` (the resolved scene TOML text) and `nnsph_version`;
+- optional extras from `Trajectory.attrs`: scalars, strings and 1-D sequences become HDF5
+  attributes (e.g. `solver`, `status`, `cell_size`, `domain_cells`, `wall`); arrays with two or
+  more dimensions become root datasets of the same name (e.g. `obstacles` (K, 4) as
+  [xmin, ymin, xmax, ymax] in cells).
+
+Per-particle datasets are chunked one frame per chunk and lzf-compressed, so reading a single
+frame touches one chunk.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+TRAJECTORY_FILE = "trajectory.h5"
+FLUID, BOUNDARY = 0, 1
+
+_VECTOR_DATASETS = ("positions", "velocities", "pressure_forces")
+_SCALAR_DATASETS = ("densities", "pressures")
+_CORE_DATASETS = (*_VECTOR_DATASETS, *_SCALAR_DATASETS, "times", "kinds")
+_CORE_ATTRS = ("scene", "nnsph_version")
+
+
+class TrajectoryError(ValueError):
+    """A trajectory file is missing, unreadable or malformed; the message names file and item."""
+
+
+def _shape_problem(arrays: dict[str, np.ndarray]) -> str | None:
+    """Describe the first shape inconsistency among the core arrays, or None if all agree."""
+    pos = arrays["positions"]
+    if pos.ndim != 3 or pos.shape[2] != 2:
+        return f"dataset 'positions' has shape {pos.shape}, expected (F, N, 2)"
+    n_frames, n_particles = pos.shape[:2]
+    expected = {name: (n_frames, n_particles, 2) for name in _VECTOR_DATASETS}
+    expected |= {name: (n_frames, n_particles) for name in _SCALAR_DATASETS}
+    expected |= {"times": (n_frames,), "kinds": (n_particles,)}
+    for name, shape in expected.items():
+        if arrays[name].shape != shape:
+            return f"dataset '{name}' has shape {arrays[name].shape}, expected {shape} (F={n_frames}, N={n_particles})"
+    return None
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One run: arrays as in the module docstring, plus the scene text, version and extra attrs.
+
+    Arrays are coerced to float64 (kinds to int8) on construction; inconsistent shapes raise
+    ValueError.
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    pressure_forces: np.ndarray
+    densities: np.ndarray
+    pressures: np.ndarray
+    times: np.ndarray
+    kinds: np.ndarray
+    scene: str
+    nnsph_version: str
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in _CORE_DATASETS:
+            dtype = np.int8 if name == "kinds" else np.float64
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
+        problem = _shape_problem({name: getattr(self, name) for name in _CORE_DATASETS})
+        if problem:
+            raise ValueError(problem)
+
+    @property
+    def n_frames(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def n_particles(self) -> int:
+        return self.positions.shape[1]
+
+    @property
+    def fluid(self) -> np.ndarray:
+        """Boolean mask [N] of fluid particles (kinds == 0)."""
+        return self.kinds == FLUID
+
+
+def solid_mask_from_attrs(attrs: dict[str, Any]) -> np.ndarray:
+    """Boolean [nx, ny] solid cells (walls and obstacles) from the attrs `domain_cells`, `wall`, `obstacles`.
+
+    Obstacle rows [xmin, ymin, xmax, ymax] (cells) cover cells xmin <= i < xmax, ymin <= j < ymax,
+    as the scene's own solid mask does.
+    """
+    nx, ny = (int(n) for n in attrs["domain_cells"])
+    w = int(attrs.get("wall", 0))
+    solid = np.zeros((nx, ny), dtype=bool)
+    if w > 0:
+        solid[:w, :] = solid[-w:, :] = True
+        solid[:, :w] = solid[:, -w:] = True
+    for x0, y0, x1, y1 in np.asarray(attrs.get("obstacles", np.zeros((0, 4))), dtype=np.float64).reshape(-1, 4):
+        solid[max(int(x0), 0) : min(int(x1), nx), max(int(y0), 0) : min(int(y1), ny)] = True
+    return solid
+
+
+def _resolve(path: str | os.PathLike) -> Path:
+    """A run directory stands for its `trajectory.h5`."""
+    path = Path(path)
+    return path / TRAJECTORY_FILE if path.is_dir() else path
+
+
+def _write_extra(f: h5py.File, key: str, value: Any) -> None:
+    if key in _CORE_DATASETS or key in _CORE_ATTRS:
+        raise ValueError(f"extra attribute '{key}' clashes with a core trajectory field")
+    if value is None:
+        return  # None means "not given"
+    if isinstance(value, str):
+        f.attrs[key] = value
+        return
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "biuf":
+        raise TypeError(f"extra attribute '{key}' has unsupported type {type(value).__name__}")
+    if arr.ndim >= 2:
+        f.create_dataset(key, data=arr)
+    else:
+        f.attrs[key] = arr
+
+
+def write_trajectory(path: str | os.PathLike, traj: Trajectory) -> Path:
+    """Write `traj` to `path` (a file, or a run directory meaning DIR/trajectory.h5) atomically.
+
+    The data goes to `<path>.h5.tmp` in the same folder first and replaces `path` only once
+    complete, so readers never see a half-written file and an old file survives a failed write.
+    Returns the final path.
+    """
+    path = _resolve(path)
+    tmp = path.with_suffix(".h5.tmp")
+    try:
+        with h5py.File(tmp, "w") as f:
+            for name in (*_VECTOR_DATASETS, *_SCALAR_DATASETS):
+                data = getattr(traj, name)
+                # Unlimited maxshape allows one-frame chunks even for 0 frames or 0 particles.
+                f.create_dataset(
+                    name,
+                    data=data,
+                    chunks=(1, *(max(s, 1) for s in data.shape[1:])),
+                    maxshape=(None,) * data.ndim,
+                    compression="lzf",
+                    shuffle=True,
+                )
+            f.create_dataset("times", data=traj.times)
+            f.create_dataset("kinds", data=traj.kinds)
+            f.attrs["scene"] = traj.scene
+            f.attrs["nnsph_version"] = traj.nnsph_version
+            for key, value in traj.attrs.items():
+                _write_extra(f, key, value)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _plain(value: Any) -> Any:
+    """HDF5 attribute value -> str / Python scalar / list."""
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def read_trajectory(path: str | os.PathLike) -> Trajectory:
+    """Read a trajectory file (or DIR/trajectory.h5); raise TrajectoryError if it is unusable.
+
+    Extra 1-D attributes come back as lists, extra datasets (e.g. `obstacles`) as arrays.
+    """
+    path = _resolve(path)
+    if not path.is_file():
+        raise TrajectoryError(f"{path}: trajectory file not found")
+    if not h5py.is_hdf5(path):
+        raise TrajectoryError(f"{path}: not an HDF5 file")
+    try:
+        with h5py.File(path, "r") as f:
+            arrays = {}
+            for name in _CORE_DATASETS:
+                if not isinstance(f.get(name), h5py.Dataset):
+                    raise TrajectoryError(f"{path}: missing dataset '{name}'")
+                if f[name].dtype.kind not in "biuf":
+                    raise TrajectoryError(f"{path}: dataset '{name}' has non-numeric dtype {f[name].dtype}")
+                arrays[name] = f[name][()]
+            problem = _shape_problem(arrays)
+            if problem:
+                raise TrajectoryError(f"{path}: {problem}")
+            core_attrs = {}
+            for name in _CORE_ATTRS:
+                if name not in f.attrs:
+                    raise TrajectoryError(f"{path}: missing attribute '{name}'")
+                core_attrs[name] = _plain(f.attrs[name])
+                if not isinstance(core_attrs[name], str):
+                    raise TrajectoryError(f"{path}: attribute '{name}' is not a string")
+            extras = {k: _plain(v) for k, v in f.attrs.items() if k not in _CORE_ATTRS}
+            extras |= {k: f[k][()] for k in f if k not in _CORE_DATASETS and isinstance(f[k], h5py.Dataset)}
+    except OSError as exc:  # h5py reports truncated or corrupt files as OSError
+        raise TrajectoryError(f"{path}: unreadable HDF5 file (truncated or corrupt?): {exc}") from exc
+    return Trajectory(**arrays, **core_attrs, attrs=extras)
+
+
+class FrameRecorder:
+    """Preallocated frame buffer for a running simulation.
+
+    `to_trajectory` returns only the frames recorded so far, so a run that blows up keeps its
+    last good frames.
+    """
+
+    def __init__(self, n_frames_max: int, n_particles: int):
+        shape = (n_frames_max, n_particles)
+        self.positions = np.zeros((*shape, 2))
+        self.velocities = np.zeros((*shape, 2))
+        self.pressure_forces = np.zeros((*shape, 2))
+        self.densities = np.zeros(shape)
+        self.pressures = np.zeros(shape)
+        self.times = np.zeros(n_frames_max)
+        self.n_recorded = 0
+
+    def __len__(self) -> int:
+        return self.n_recorded
+
+    @property
+    def full(self) -> bool:
+        return self.n_recorded == self.times.shape[0]
+
+    def record(self, t: float, x: np.ndarray, v: np.ndarray, f_p: np.ndarray, rho: np.ndarray, p: np.ndarray) -> None:
+        """Copy one frame in: time t [s], x, v, f_p [N, 2], rho, p [N]. IndexError when full."""
+        if self.full:
+            raise IndexError(f"FrameRecorder is full ({self.n_recorded} frames)")
+        i = self.n_recorded
+        self.times[i] = t
+        self.positions[i] = x
+        self.velocities[i] = v
+        self.pressure_forces[i] = f_p
+        self.densities[i] = rho
+        self.pressures[i] = p
+        self.n_recorded = i + 1
+
+    def to_trajectory(self, kinds: np.ndarray, scene: str, version: str, attrs: dict[str, Any] | None = None) -> Trajectory:
+        """A Trajectory with copies of the frames recorded so far."""
+        n = self.n_recorded
+        return Trajectory(
+            positions=self.positions[:n].copy(),
+            velocities=self.velocities[:n].copy(),
+            pressure_forces=self.pressure_forces[:n].copy(),
+            densities=self.densities[:n].copy(),
+            pressures=self.pressures[:n].copy(),
+            times=self.times[:n].copy(),
+            kinds=np.array(kinds, dtype=np.int8),
+            scene=scene,
+            nnsph_version=version,
+            attrs=dict(attrs or {}),
+        )

@@ -1,0 +1,1 @@
+"""Per-cell pressure-force network: model, training loop, model files and cost plots."""

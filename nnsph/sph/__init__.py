@@ -1,0 +1,1 @@
+"""Weakly compressible SPH (Becker & Teschner 2007; thesis section 3.1)."""

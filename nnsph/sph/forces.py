@@ -1,0 +1,104 @@
+"""WCSPH pair forces: the symmetric pressure force and Monaghan's artificial viscosity.
+
+Pressure force (thesis 3.1; Becker & Teschner 2007 eq. 5):
+    f_i = -sum_j m_i m_j (p_i / rho_i^2 + p_j / rho_j^2) grad W_ij
+Boundary particles b mirror the fluid particle's pressure and density (p_b = p_i,
+rho_b = rho_i), so their term is -m_i m_b (2 p_i / rho_i^2) grad W_ib: the push of the walls
+is part of the per-particle pressure force that later issues use as ground truth.
+
+Artificial viscosity (Becker & Teschner 2007 eqs. 11-12):
+    a_i = -sum_j m_j Pi_ij grad W_ij,
+    Pi_ij = -nu min(v_ij . x_ij, 0) / (|x_ij|^2 + eps h^2),  nu = 2 alpha h c0 / (rho_i + rho_j)
+(the kernels accumulate pi = -Pi_ij, so a_i = +sum_j m_j pi_ij grad W_ij)
+Against boundary particles only when `no_slip`, with the no-slip ghost velocity v_b = -v_i
+(mirrored across the wall, Morris et al. 1997) and rho_b = rho_i.
+"""
+
+import math
+
+from numba import njit, prange
+
+from nnsph.sph.kernel import dW_over_r
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def pressure_force(x, rho, p, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, f_out):
+    """Pressure force f_out[n, 2] [mass length / s^2] on fluid particles sorted by cell."""
+    r2max = 4.0 * h * h
+    for i in prange(x.shape[0]):
+        xi = x[i, 0]
+        yi = x[i, 1]
+        ai = p[i] / (rho[i] * rho[i])
+        cx = min(max(int(xi * inv), 0), ncx - 1)
+        cy = min(max(int(yi * inv), 0), ncy - 1)
+        fx = 0.0
+        fy = 0.0
+        bx = 0.0
+        by = 0.0
+        x0 = max(cx - 2, 0)
+        x1 = min(cx + 2, ncx - 1) + 1
+        for gy in range(max(cy - 2, 0), min(cy + 3, ncy)):
+            row = gy * ncx
+            for j in range(cell_start[row + x0], cell_start[row + x1]):
+                dx = xi - x[j, 0]
+                dy = yi - x[j, 1]
+                r2 = dx * dx + dy * dy
+                if r2 < r2max and j != i:
+                    s = (ai + p[j] / (rho[j] * rho[j])) * dW_over_r(math.sqrt(r2), h)
+                    fx += s * dx
+                    fy += s * dy
+            for j in range(cell_start_b[row + x0], cell_start_b[row + x1]):
+                dx = xi - xb[j, 0]
+                dy = yi - xb[j, 1]
+                r2 = dx * dx + dy * dy
+                if r2 < r2max:
+                    s = dW_over_r(math.sqrt(r2), h)
+                    bx += s * dx
+                    by += s * dy
+        f_out[i, 0] = -m * (m * fx + mb * 2.0 * ai * bx)
+        f_out[i, 1] = -m * (m * fy + mb * 2.0 * ai * by)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def viscosity(x, v, rho, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, alpha, c0, no_slip, a_out):
+    """Artificial-viscosity acceleration a_out[n, 2] [length / s^2], particles sorted by cell."""
+    r2max = 4.0 * h * h
+    eps_h2 = 0.01 * h * h
+    k = 2.0 * alpha * h * c0
+    for i in prange(x.shape[0]):
+        xi = x[i, 0]
+        yi = x[i, 1]
+        cx = min(max(int(xi * inv), 0), ncx - 1)
+        cy = min(max(int(yi * inv), 0), ncy - 1)
+        ax = 0.0
+        ay = 0.0
+        x0 = max(cx - 2, 0)
+        x1 = min(cx + 2, ncx - 1) + 1
+        for gy in range(max(cy - 2, 0), min(cy + 3, ncy)):
+            row = gy * ncx
+            for j in range(cell_start[row + x0], cell_start[row + x1]):
+                dx = xi - x[j, 0]
+                dy = yi - x[j, 1]
+                r2 = dx * dx + dy * dy
+                if r2 < r2max and j != i:
+                    vx = (v[i, 0] - v[j, 0]) * dx + (v[i, 1] - v[j, 1]) * dy
+                    if vx < 0.0:
+                        pi_ij = k / (rho[i] + rho[j]) * vx / (r2 + eps_h2)
+                        s = m * pi_ij * dW_over_r(math.sqrt(r2), h)
+                        ax += s * dx
+                        ay += s * dy
+            if no_slip:
+                for j in range(cell_start_b[row + x0], cell_start_b[row + x1]):
+                    dx = xi - xb[j, 0]
+                    dy = yi - xb[j, 1]
+                    r2 = dx * dx + dy * dy
+                    if r2 < r2max:
+                        # ghost velocity -v_i mirrored across the wall: v_ib = 2 v_i
+                        vx = 2.0 * (v[i, 0] * dx + v[i, 1] * dy)
+                        if vx < 0.0:
+                            pi_ij = k / (2.0 * rho[i]) * vx / (r2 + eps_h2)
+                            s = mb * pi_ij * dW_over_r(math.sqrt(r2), h)
+                            ax += s * dx
+                            ay += s * dy
+        a_out[i, 0] = ax
+        a_out[i, 1] = ay

@@ -1,0 +1,55 @@
+"""Semi-implicit (symplectic) Euler: kick, collision enforcement, drift; plus blow-up checks."""
+
+import math
+
+from numba import njit, prange
+
+from nnsph.sph.boundary import enforce_collisions
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def kick(v, f_p, a_visc, inv_m, gx, gy, dt):
+    """v += dt (f_p / m + a_visc + g)."""
+    for i in prange(v.shape[0]):
+        v[i, 0] += dt * (f_p[i, 0] * inv_m + a_visc[i, 0] + gx)
+        v[i, 1] += dt * (f_p[i, 1] * inv_m + a_visc[i, 1] + gy)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def drift(x, v, dt):
+    """x += dt v."""
+    for i in prange(x.shape[0]):
+        x[i, 0] += dt * v[i, 0]
+        x[i, 1] += dt * v[i, 1]
+
+
+def advance(x, v, f_p, a_visc, inv_m, g, dt, solid, inv_dx, clipped):
+    """One semi-implicit Euler step in place: kick, collision enforcement (4.4.1), drift."""
+    kick(v, f_p, a_visc, inv_m, g[0], g[1], dt)
+    enforce_collisions(x, v, dt, solid, inv_dx, clipped)
+    drift(x, v, dt)
+
+
+@njit(cache=True)
+def health(x, v, width, height):
+    """(n_nan, max_speed, n_outside, first_bad_index) over particles; serial scan, O(n)."""
+    n_nan = 0
+    n_out = 0
+    vmax2 = 0.0
+    first = -1
+    for i in range(x.shape[0]):
+        a = x[i, 0]
+        b = x[i, 1]
+        s2 = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1]
+        if math.isnan(a) or math.isnan(b) or math.isnan(s2):
+            n_nan += 1
+            if first < 0:
+                first = i
+            continue
+        if s2 > vmax2:
+            vmax2 = s2
+        if a < 0.0 or b < 0.0 or a > width or b > height:
+            n_out += 1
+            if first < 0:
+                first = i
+    return n_nan, math.sqrt(vmax2), n_out, first

@@ -1,0 +1,102 @@
+"""Dam-break validation against Koshizuka & Oka (1996) and Martin & Moyce (1952).
+
+A column of width L and height 2L at the left wall of a 4L-wide tank is released at t = 0.
+Front position Z = x_front / L against T = t sqrt(2 g / L) is compared with
+`validation/reference/dam_break_front.csv` (copied from the project's reference data, sources
+in its README). Prints the max relative deviation from Koshizuka & Oka over T in [0, 3]
+(target: within 10%) and writes a plot.
+
+    python validation/dam_break.py [--L 25] [--boundary no_slip|free_slip] [--out validation/results]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from nnsph.run import simulate
+from nnsph.scene.config import scene_from_dict
+
+REFERENCE = Path(__file__).parent / "reference" / "dam_break_front.csv"
+
+
+def load_reference() -> dict[str, np.ndarray]:
+    rows: dict[str, list] = {}
+    with REFERENCE.open() as f:
+        for r in csv.DictReader(f):
+            rows.setdefault(r["source"], []).append((float(r["T"]), float(r["Z"])))
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+def front_series(L: int, boundary: str = "no_slip", viscosity: float = 0.08, fps: float = 60.0,
+                 T_end: float = 3.2, wall: int = 1, progress: bool = True):
+    """Run the dam break; return (T, Z) arrays of the nondimensional front position."""
+    g = 9.81
+    t_end = T_end / math.sqrt(2 * g / L)
+    frames = int(math.ceil(t_end * fps)) + 1
+    scene = scene_from_dict({
+        "name": f"dam_break_validation_L{L}",
+        "domain": {"cells": [4 * L + 2 * wall, int(2.5 * L) + 2 * wall], "cell_size": 1.0, "wall": wall},
+        "fluid": [{"min": [wall, wall], "max": [wall + L, wall + 2 * L]}],
+        "physics": {"viscosity": viscosity, "boundary": boundary},
+        "time": {"dt": 0.001, "frames": frames, "fps": fps},
+    })
+    res = simulate(scene, progress=progress)
+    if not res.ok:
+        raise SystemExit(f"dam break validation run failed: {res.status}")
+    tr = res.trajectory
+    fl = tr.kinds == 0
+    front = tr.positions[:, fl, 0].max(axis=1) + 0.5 * scene.dx - wall * scene.dx  # from the wall surface
+    return tr.times * math.sqrt(2 * g / L), front / (L * scene.dx), res
+
+
+def max_deviation(T, Z, ref: np.ndarray, T_max: float = 3.0) -> float:
+    sel = ref[:, 0] <= T_max
+    Zi = np.interp(ref[sel, 0], T, Z)
+    return float(np.max(np.abs(Zi - ref[sel, 1]) / ref[sel, 1]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--L", type=int, default=25, help="column width in cells")
+    ap.add_argument("--boundary", default="no_slip", choices=["no_slip", "free_slip"])
+    ap.add_argument("--out", default="validation/results")
+    a = ap.parse_args()
+    ref = load_reference()
+    T, Z, res = front_series(a.L, a.boundary)
+    dev = max_deviation(T, Z, ref["koshizuka_oka_1996"])
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4), dpi=120)
+    ax.plot(T, Z, "k-", label=f"nnsph WCSPH (L = {a.L} cells, {a.boundary})")
+    marks = {"koshizuka_oka_1996": "o", "martin_moyce_1952_a2.25in": "s", "martin_moyce_1952_a1.125in": "^"}
+    for k, v in ref.items():
+        ax.plot(v[:, 0], v[:, 1], marks.get(k, "x"), mfc="none", label=k.replace("_", " "))
+    ax.set_xlim(0, 3.5)
+    ax.set_ylim(0.9, 4.2)
+    ax.set_xlabel("T = t sqrt(2g/L)")
+    ax.set_ylabel("Z = x_front / L")
+    ax.set_title(f"Dam break front; max dev. vs Koshizuka & Oka = {100 * dev:.1f}%")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "dam_break_front.png")
+    (out / "dam_break.json").write_text(json.dumps({"L": a.L, "boundary": a.boundary,
+                                                    "max_rel_deviation_koshizuka_T0_3": dev,
+                                                    "steps_per_s": res.steps_per_s}, indent=1))
+    print(f"max relative deviation from Koshizuka & Oka over T in [0, 3]: {100 * dev:.1f}% "
+          f"(target 10%) -> {'PASS' if dev <= 0.10 else 'FAIL'}")
+    print(f"wrote {out / 'dam_break_front.png'}")
+
+
+if __name__ == "__main__":
+    main()
