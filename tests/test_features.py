@@ -29,6 +29,8 @@ def test_pseudo_pressure_is_the_clamped_equation_of_state():
     out = np.empty(4)
     pseudo_pressure(rho, 1.0, 3.0, 7.0, out)
     np.testing.assert_allclose(out, [0.0, 0.0, 3.0 * (1.1**7 - 1.0), 3.0 * 127.0])
+    pseudo_pressure(rho, 1.0, 3.0, 7.5, out)  # non-integral exponent
+    np.testing.assert_allclose(out, [0.0, 0.0, 3.0 * (1.1**7.5 - 1.0), 3.0 * (2.0**7.5 - 1.0)])
 
 
 def test_flag_grid():
@@ -98,12 +100,12 @@ def test_rotation_helpers_turn_counter_clockwise():
     np.testing.assert_allclose(rotate_points(np.array([[9.0, 1.0]]), 1, (10.0, 10.0)), [[9.0, 9.0]])
     g = np.arange(6.0).reshape(3, 2)  # [i, j], i along x
     assert rotate_grid(g, 1)[1, 0] == g[0, 0]  # lower-left cell -> lower-right cell
-    for k in range(-1, 6):
-        x = np.random.default_rng(k + 1).random((5, 2)) * [3.0, 2.0]
-        y = x
-        for _ in range(k % 4):
-            y = rotate_points(y, 1, (3.0, 2.0) if _ % 2 == 0 else (2.0, 3.0))
-        np.testing.assert_allclose(rotate_points(x, k, (3.0, 2.0)), y)
+    x = np.random.default_rng(1).random((5, 2)) * [3.0, 2.0]
+    y, domain = x, (3.0, 2.0)
+    for k in range(1, 9):  # k quarter turns == k single turns, domain sides swapping each time
+        y, domain = rotate_points(y, 1, domain), domain[::-1]
+        np.testing.assert_allclose(rotate_points(x, k, (3.0, 2.0)), y, atol=1e-15)
+        np.testing.assert_allclose(rotate_points(x, k - 8, (3.0, 2.0)), y, atol=1e-15)
 
 
 @pytest.mark.parametrize("k", [1, 2, 3])

@@ -135,3 +135,19 @@ def test_collision_enforcement_never_enters_solids(px, py, vx, vy):
     enforce_collisions(x, v, dt, solid, 1.0, clipped)
     nx, ny = x[0] + dt * v[0]
     assert not solid[int(np.floor(nx)), int(np.floor(ny))]
+
+
+def test_fused_pressure_viscosity_pass_equals_separate_passes():
+    from nnsph.sph.solver import WCSPHPressure
+
+    scene = load_scene("dam_break")
+    a = make_simulation(scene, WCSPHPressure(fuse=True))
+    b = make_simulation(scene, WCSPHPressure(fuse=False))
+    for _ in range(300):
+        a.step()
+        b.step()
+    a.prepare()
+    b.prepare()
+    assert np.allclose(a.f_p, b.f_p, rtol=1e-9, atol=1e-9 * np.abs(a.f_p).max())
+    assert np.allclose(a.a_visc, b.a_visc, rtol=1e-9, atol=1e-9 * np.abs(a.a_visc).max())
+    assert np.allclose(a.x, b.x, atol=1e-9)

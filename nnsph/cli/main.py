@@ -128,7 +128,7 @@ def _register_optional() -> None:
     """Sub-command modules of later pipeline stages register themselves here."""
     import importlib
 
-    for mod in ("train", "data", "neural", "evaluate"):
+    for mod in ("generate", "data", "train", "neural"):
         try:
             m = importlib.import_module(f"nnsph.cli.{mod}")
         except ModuleNotFoundError as err:

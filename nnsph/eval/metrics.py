@@ -391,7 +391,9 @@ def evaluate_pair(
     both runs). Returns {"reference": {...}, "model": {...}, "mse20", "chamfer_mean",
     "front_deviation", "n_frames_compared", "direction", "series": {"reference": {...},
     "model": {...}, "chamfer": [...], "position_mse": [...]}}; scalars are floats/ints, series
-    lists, non-finite values None.
+    lists, non-finite values None. Per run: `density_error_mean` / `_max` are the frame averages
+    of the per-frame mean / max compression, `in_solids` / `escaped` the most particles in any
+    frame, plus `rest_speed`, `ejected_fraction`, `impact_frame`, `status`, `n_frames`.
     """
     cell_size = float(cell_size if cell_size is not None else ref.attrs.get("cell_size", h))
     solid = solid_mask_from_attrs(ref.attrs) if solid is None else np.asarray(solid, dtype=bool)

@@ -35,8 +35,11 @@ N_FEATURES = len(FEATURE_ORDER)
 @njit(parallel=True, fastmath=True, cache=True)
 def pseudo_pressure(rho, rho0, p0, gamma, out):
     """Equation of state at the particles (thesis 4.1.2), clamped at 0: rho [n] -> out [n]."""
+    ig = int(gamma)
+    integral = ig == gamma  # r ** int multiplies, r ** float calls pow (6x slower)
     for p in prange(rho.shape[0]):
-        out[p] = max(p0 * ((rho[p] / rho0) ** gamma - 1.0), 0.0)
+        r = rho[p] / rho0
+        out[p] = max(p0 * ((r**ig if integral else r**gamma) - 1.0), 0.0)
 
 
 def flag_grid(solid: np.ndarray) -> np.ndarray:

@@ -46,8 +46,8 @@ def _bilinear(x0, x1, dx, nx, ny):
     """Lower-left node (i0, j0) and fractions (fx, fy) in [0, 1] of a point among cell centres."""
     u = min(max(x0 / dx - 0.5, 0.0), nx - 1.0)  # clamp at the outermost centres
     v = min(max(x1 / dx - 0.5, 0.0), ny - 1.0)
-    i0 = min(int(u), nx - 2)
-    j0 = min(int(v), ny - 2)
+    i0 = max(min(int(u), nx - 2), 0)  # the outer max keeps NaN positions inside the arrays
+    j0 = max(min(int(v), ny - 2), 0)
     return i0, j0, u - i0, v - j0
 
 

@@ -21,6 +21,14 @@ from numba import njit, prange
 from nnsph.sph.kernel import dW_over_r
 
 
+@njit(inline="always", fastmath=True, cache=True)
+def visc_pi(vdotx, r2, rho_sum, k, eps_h2):
+    """-Pi_ij for an approaching pair (vdotx < 0), else 0; k = 2 alpha h c0."""
+    if vdotx < 0.0:
+        return k / rho_sum * vdotx / (r2 + eps_h2)
+    return 0.0
+
+
 @njit(parallel=True, fastmath=True, cache=True)
 def pressure_force(x, rho, p, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, f_out):
     """Pressure force f_out[n, 2] [mass length / s^2] on fluid particles sorted by cell."""
@@ -82,11 +90,9 @@ def viscosity(x, v, rho, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, 
                 r2 = dx * dx + dy * dy
                 if r2 < r2max and j != i:
                     vx = (v[i, 0] - v[j, 0]) * dx + (v[i, 1] - v[j, 1]) * dy
-                    if vx < 0.0:
-                        pi_ij = k / (rho[i] + rho[j]) * vx / (r2 + eps_h2)
-                        s = m * pi_ij * dW_over_r(math.sqrt(r2), h)
-                        ax += s * dx
-                        ay += s * dy
+                    s = m * visc_pi(vx, r2, rho[i] + rho[j], k, eps_h2) * dW_over_r(math.sqrt(r2), h)
+                    ax += s * dx
+                    ay += s * dy
             if no_slip:
                 for j in range(cell_start_b[row + x0], cell_start_b[row + x1]):
                     dx = xi - xb[j, 0]
@@ -95,10 +101,63 @@ def viscosity(x, v, rho, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, 
                     if r2 < r2max:
                         # ghost velocity -v_i mirrored across the wall: v_ib = 2 v_i
                         vx = 2.0 * (v[i, 0] * dx + v[i, 1] * dy)
-                        if vx < 0.0:
-                            pi_ij = k / (2.0 * rho[i]) * vx / (r2 + eps_h2)
-                            s = mb * pi_ij * dW_over_r(math.sqrt(r2), h)
-                            ax += s * dx
-                            ay += s * dy
+                        s = mb * visc_pi(vx, r2, 2.0 * rho[i], k, eps_h2) * dW_over_r(math.sqrt(r2), h)
+                        ax += s * dx
+                        ay += s * dy
+        a_out[i, 0] = ax
+        a_out[i, 1] = ay
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def pressure_viscosity(x, v, rho, p, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, alpha, c0,
+                       no_slip, f_out, a_out):
+    """`pressure_force` and `viscosity` in one neighbour pass (same terms; tests check equality)."""
+    r2max = 4.0 * h * h
+    eps_h2 = 0.01 * h * h
+    k = 2.0 * alpha * h * c0
+    for i in prange(x.shape[0]):
+        xi = x[i, 0]
+        yi = x[i, 1]
+        ai = p[i] / (rho[i] * rho[i])
+        cx = min(max(int(xi * inv), 0), ncx - 1)
+        cy = min(max(int(yi * inv), 0), ncy - 1)
+        fx = 0.0
+        fy = 0.0
+        bx = 0.0
+        by = 0.0
+        ax = 0.0
+        ay = 0.0
+        x0 = max(cx - 2, 0)
+        x1 = min(cx + 2, ncx - 1) + 1
+        for gy in range(max(cy - 2, 0), min(cy + 3, ncy)):
+            row = gy * ncx
+            for j in range(cell_start[row + x0], cell_start[row + x1]):
+                dx = xi - x[j, 0]
+                dy = yi - x[j, 1]
+                r2 = dx * dx + dy * dy
+                if r2 < r2max and j != i:
+                    g = dW_over_r(math.sqrt(r2), h)
+                    s = (ai + p[j] / (rho[j] * rho[j])) * g
+                    fx += s * dx
+                    fy += s * dy
+                    vx = (v[i, 0] - v[j, 0]) * dx + (v[i, 1] - v[j, 1]) * dy
+                    s = m * visc_pi(vx, r2, rho[i] + rho[j], k, eps_h2) * g
+                    ax += s * dx
+                    ay += s * dy
+            for j in range(cell_start_b[row + x0], cell_start_b[row + x1]):
+                dx = xi - xb[j, 0]
+                dy = yi - xb[j, 1]
+                r2 = dx * dx + dy * dy
+                if r2 < r2max:
+                    g = dW_over_r(math.sqrt(r2), h)
+                    bx += g * dx
+                    by += g * dy
+                    if no_slip:
+                        vx = 2.0 * (v[i, 0] * dx + v[i, 1] * dy)
+                        s = mb * visc_pi(vx, r2, 2.0 * rho[i], k, eps_h2) * g
+                        ax += s * dx
+                        ay += s * dy
+        f_out[i, 0] = -m * (m * fx + mb * 2.0 * ai * bx)
+        f_out[i, 1] = -m * (m * fy + mb * 2.0 * ai * by)
         a_out[i, 0] = ax
         a_out[i, 1] = ay

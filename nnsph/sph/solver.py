@@ -19,7 +19,7 @@ from nnsph.scene.config import Scene, fluid_block_points
 from nnsph.sph import boundary as bnd
 from nnsph.sph.density import density
 from nnsph.sph.eos import pressure
-from nnsph.sph.forces import pressure_force, viscosity
+from nnsph.sph.forces import pressure_force, pressure_viscosity, viscosity
 from nnsph.sph.integrator import advance, health
 from nnsph.sph.neighbours import CellGrid, gather_int, gather_rows, sort_by_cell
 
@@ -91,19 +91,33 @@ class _Section:
 
 
 class PressureModel(Protocol):
-    """Fills rho_out[n], p_out[n] and the pressure force f_out[n, 2] for the fluid in `sim`."""
+    """Fills rho_out[n], p_out[n] and the pressure force f_out[n, 2] for the fluid in `sim`.
+
+    A model whose `fuses_viscosity` is True also fills the viscous acceleration a_out[n, 2]
+    (the same artificial-viscosity terms, computed in its own neighbour pass); otherwise the
+    step computes viscosity itself and a_out is left alone.
+    """
 
     name: str
+    fuses_viscosity: bool
 
-    def __call__(self, sim: "Simulation", rho_out: np.ndarray, p_out: np.ndarray, f_out: np.ndarray) -> None: ...
+    def __call__(self, sim: "Simulation", rho_out: np.ndarray, p_out: np.ndarray, f_out: np.ndarray,
+                 a_out: np.ndarray) -> None: ...
 
 
 class WCSPHPressure:
-    """Reference pressure force: SPH density summation, Tait EOS, symmetric pressure force."""
+    """Reference pressure force: SPH density summation, Tait EOS, symmetric pressure force.
+
+    The pressure force and the artificial viscosity share one neighbour pass
+    (`pressure_viscosity`); `fuse=False` runs them as two passes (same result, for tests).
+    """
 
     name = "wcsph"
 
-    def __call__(self, sim, rho_out, p_out, f_out):
+    def __init__(self, fuse: bool = True):
+        self.fuses_viscosity = fuse
+
+    def __call__(self, sim, rho_out, p_out, f_out, a_out):
         P, nb = sim.params, sim.nbrs
         with sim.timers.section("density"):
             density(sim.x, nb.cell_start, sim.xb, nb.cell_start_b, nb.inv, nb.grid.ncx, nb.grid.ncy,
@@ -111,8 +125,13 @@ class WCSPHPressure:
         with sim.timers.section("pressure"):
             pressure(rho_out, P.rho0, P.B, P.gamma, p_out)
         with sim.timers.section("pressure_forces"):
-            pressure_force(sim.x, rho_out, p_out, nb.cell_start, sim.xb, nb.cell_start_b, nb.inv,
-                           nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, f_out)
+            if self.fuses_viscosity:
+                pressure_viscosity(sim.x, sim.v, rho_out, p_out, nb.cell_start, sim.xb, nb.cell_start_b, nb.inv,
+                                   nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, P.alpha, P.c0, P.no_slip,
+                                   f_out, a_out)
+            else:
+                pressure_force(sim.x, rho_out, p_out, nb.cell_start, sim.xb, nb.cell_start_b, nb.inv,
+                               nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, f_out)
 
 
 @dataclass
@@ -182,7 +201,9 @@ class Simulation:
     def forces(self) -> None:
         """Pressure model + viscosity for the current state (fills rho, p, f_p, a_visc)."""
         P, nb = self.params, self.nbrs
-        self.pressure_model(self, self.rho, self.p, self.f_p)
+        self.pressure_model(self, self.rho, self.p, self.f_p, self.a_visc)
+        if self.pressure_model.fuses_viscosity:
+            return
         with self.timers.section("viscosity"):
             viscosity(self.x, self.v, self.rho, nb.cell_start, self.xb, nb.cell_start_b, nb.inv,
                       nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, P.alpha, P.c0, P.no_slip, self.a_visc)
