@@ -3,8 +3,10 @@
     python benchmarks/train.py [--samples 200000] [--repeats 5] [--threads 1,2] [--baseline]
 
 Times single epochs (shuffle + optimizer steps) on synthetic data after one warm-up epoch,
-reports the median, and the rate including the per-epoch cost evaluation that `nnsph train`
-does (train set + a 15 % test set). ``--baseline`` also times a plain autograd +
+reports the median wall-clock rate, the rate per second of process CPU time (the thesis
+timed with Python's process time; on a busy machine it shows what an idle core would give),
+and the rate including the per-epoch cost evaluation that `nnsph train` does (train set + a
+15 % test set). ``--baseline`` also times a plain autograd +
 torch.optim.Adam loop, the obvious implementation the hand-written one replaces.
 """
 
@@ -22,7 +24,11 @@ from nnsph.nn.model import MLP, xavier_init_
 from nnsph.nn.train import FlatAdam, mean_c0, train_epoch
 
 # Thesis chapter 5: samples x 300 epochs in the measured minutes (Intel i7 3770, TensorFlow).
-THESIS = (("5.1 randomized", 941_260, 29.803), ("5.2 rotated", 4_123_891, 98.169), ("5.3 actual p", 4_273_956, 118.759))
+THESIS = (
+    ("5.1 randomized", 941_260, 29.803),
+    ("5.2 rotated", 4_123_891, 98.169),
+    ("5.3 actual p", 4_273_956, 118.759),
+)
 
 
 def synthetic(n: int, seed: int = 0):
@@ -38,17 +44,18 @@ def time_ours(x, y, batch_size, repeats):
     xavier_init_(net, g)
     trainer = FlatAdam(net, 1e-3, 1e-3, x.shape[0])
     train_epoch(trainer, x, y, batch_size, g)  # warm-up: allocator, caches
-    steps, evals = [], []
+    steps, evals, cpu = [], [], []
     n_test = int(0.15 * x.shape[0])
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         train_epoch(trainer, x, y, batch_size, g)
-        t1 = time.perf_counter()
+        c1, t1 = time.process_time(), time.perf_counter()
         mean_c0(net, x, y)
         mean_c0(net, x[:n_test], y[:n_test])
         steps.append(t1 - t0)
+        cpu.append(c1 - c0)
         evals.append(time.perf_counter() - t1)
-    return statistics.median(steps), statistics.median(evals)
+    return statistics.median(steps), statistics.median(evals), statistics.median(cpu)
 
 
 def time_baseline(x, y, batch_size, repeats):
@@ -95,19 +102,21 @@ def main() -> None:
     best = 0.0
     for threads in (int(t) for t in args.threads.split(",")):
         torch.set_num_threads(threads)
-        step_s, eval_s = time_ours(x, y, args.batch_size, args.repeats)
+        step_s, eval_s, cpu_s = time_ours(x, y, args.batch_size, args.repeats)
         best = max(best, n / step_s)
-        line = (f"threads={threads}: {n / step_s:>11,.0f} samples/s optimizer steps, "
+        line = (f"threads={threads}: {n / step_s:>11,.0f} samples/s optimizer steps "
+                f"({n / cpu_s:,.0f} per CPU second), "
                 f"{n / (step_s + eval_s):>11,.0f} samples/s incl. per-epoch evaluation")
         if args.baseline:
-            line += f"; plain autograd+Adam {n / time_baseline(x, y, args.batch_size, args.repeats):,.0f} samples/s"
+            base_s = time_baseline(x, y, args.batch_size, args.repeats)
+            line += f"; plain autograd+Adam {n / base_s:,.0f} samples/s"
         print(line)
     print(f"load average {os.getloadavg()[0]:.2f} at end (other processes slow the numbers down)\n")
     print(f"{'thesis run':<16}{'samples':>11}{'minutes':>9}{'samples/s':>12}{'ours / thesis':>15}")
     for name, samples, minutes in THESIS:
         rate = samples * 300 / (minutes * 60)
         print(f"{name:<16}{samples:>11,}{minutes:>9.1f}{rate:>12,.0f}{best / rate:>14.1f}x")
-    print(f"{'ours (best)':<16}{'':>11}{'':>9}{best:>12,.0f}")
+    print(f"{'ours (best wall)':<16}{'':>11}{'':>9}{best:>12,.0f}")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 
 from nnsph.data.dataset import (
     FEATURE_COUNT,
-    FEATURE_ORDER,
     REQUIRED_KEYS,
     DatasetError,
     choose_test_sims,
@@ -24,9 +23,10 @@ from nnsph.data.dataset import (
     write_metadata,
     write_shard,
 )
+from nnsph.grid.features import FEATURE_ORDER  # the real column names ("p[-1,+0]", "flag[...]")
 
 SPEC = {"cell_size": 1.0, "kernel": "cubic_spline", "pressure_source": "pseudo",
-        "rest_density": 1000.0, "p0": 1000.0, "gamma": 7.0}
+        "rest_density": 1000.0, "p0": 1000.0, "gamma": 7.0, "feature_order": FEATURE_ORDER}
 
 
 def samples(n=300, n_sims=3, seed=0):
@@ -157,7 +157,8 @@ def _rewrite(shard, name, data):
     "name, data, message",
     [
         ("targets", None, "missing dataset 'targets'"),
-        ("features", np.zeros((100, 17), np.float32), r"dataset 'features' has shape \(100, 17\), expected \(N, 18\)"),
+        ("features", np.zeros((100, 17), np.float32),
+         r"dataset 'features' has shape \(100, 17\), expected \(N, 18\)"),
         ("features", np.zeros((100, 18), np.float64), "dataset 'features' has dtype float64, expected float32"),
         ("sim", np.zeros(100, np.float32), "dataset 'sim' has dtype float32, expected an integer"),
         ("frame", np.zeros(99, np.int64), "dataset 'frame' has 99 rows, 'features' has 100"),
@@ -192,11 +193,13 @@ def test_dataset_hash_tracks_metadata(tmp_path):
 
 def test_feature_divisors_and_bounds():
     f, t, _, _ = samples(100)
-    bounds = normalization_bounds(f, t)
+    bounds = normalization_bounds(f, t, FEATURE_ORDER)
     assert bounds["pressure_max"] == pytest.approx(np.abs(f[:, :9]).max())
     assert bounds["force_max"] == pytest.approx(np.linalg.norm(t.astype(np.float64), axis=1).max())
     div = feature_divisors({"feature_order": list(FEATURE_ORDER), "normalization": bounds})
     np.testing.assert_allclose(div, [bounds["pressure_max"]] * 9 + [1.0] * 9)
+    div = feature_divisors({"feature_order": ["pressure[0,0]", "flag[0,0]"], "normalization": bounds})
+    np.testing.assert_allclose(div, [bounds["pressure_max"], 1.0])
     with pytest.raises(DatasetError, match="'velocity_max'"):
         feature_divisors({"feature_order": ["velocity[0,0]"], "normalization": bounds})
 
@@ -215,6 +218,7 @@ def test_explicit_split():
     sim = np.repeat(np.arange(5), 3)
     train, test = split_by_simulation(sim, {"split": {"test_sims": [1, 3]}})
     assert sorted(set(sim[test])) == [1, 3] and sorted(set(sim[train])) == [0, 2, 4]
+    assert choose_test_sims(sim, {"split": {"test_sims": None, "test_fraction": 0.4}}) == [1, 3]
     with pytest.raises(DatasetError, match=r"not in the data: \[9\]"):
         split_by_simulation(sim, {"split": {"test_sims": [9]}})
     with pytest.raises(DatasetError, match="no simulation for training"):

@@ -56,7 +56,7 @@ def test_feature_order_matches_cell_features():
             di, dj = (int(o) for o in off.split(","))
             a, b = ci + di, cj + dj
             inside = 0 <= a < nx and 0 <= b < ny
-            expect = (p if kind == "p" else flags)[a, b] if inside else 0.0  # outside counts as solid
+            expect = (p if kind == "pressure" else flags)[a, b] if inside else 0.0  # outside counts as solid
             assert out[c, k] == expect, (c, name)
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from nnsph.data.dataset import FEATURE_ORDER
+from nnsph.grid.features import FEATURE_ORDER
 from nnsph.nn.model import MLP, xavier_init_
 from nnsph.nn.modelfile import (
     ModelFileError,
@@ -75,7 +75,8 @@ def test_check_spec():
     with pytest.raises(ModelSpecError, match=r"pressure_source: model has 'pseudo', expected 'actual'") as err:
         check_spec(meta(), {"pressure_source": "actual", "gamma": 7.0})
     assert [m[0] for m in err.value.mismatches] == ["pressure_source"]
-    with pytest.raises(ModelSpecError, match=r"cell_size: model has 1.0, expected 0.5.*gamma: model has 7.0, expected 1.0"):
+    both = r"cell_size: model has 1.0, expected 0.5.*gamma: model has 7.0, expected 1.0"
+    with pytest.raises(ModelSpecError, match=both):
         check_spec(meta(), {"cell_size": 0.5, "gamma": 1.0})
     with pytest.raises(ModelSpecError, match="feature_order"):
         check_spec(meta(), {"feature_order": list(reversed(FEATURE_ORDER))})

@@ -11,13 +11,14 @@ from typer.testing import CliRunner
 
 from nnsph.cli.train import register
 from nnsph.data.dataset import dataset_hash, write_dataset
+from nnsph.grid.features import FEATURE_ORDER
 from nnsph.nn.model import MLP, cost, cost_grad_, l2_term, xavier_init_
 from nnsph.nn.modelfile import load_model
 from nnsph.nn.plots import gaussian_smooth
 from nnsph.nn.train import FlatAdam, TrainConfig, TrainError, mean_c0, train, train_epoch
 
 SPEC = {"cell_size": 1.0, "kernel": "cubic_spline", "pressure_source": "pseudo",
-        "rest_density": 1000.0, "p0": 1000.0, "gamma": 7.0}
+        "rest_density": 1000.0, "p0": 1000.0, "gamma": 7.0, "feature_order": FEATURE_ORDER}
 FAST = TrainConfig(hidden=(12, 12), epochs=2, batch_size=100)
 
 
@@ -232,7 +233,7 @@ def cli():
 def test_cli_train_and_resume(dataset, tmp_path):
     out = tmp_path / "m"
     runner = CliRunner()
-    args = ["train", str(dataset), "--out", str(out), "--no-progress", "--no-tensorboard", "--batch-size", "100"]
+    args = ["train", str(dataset), "--out", str(out), "--no-progress", "--batch-size", "100"]
     res = runner.invoke(cli(), args + ["--epochs", "1", "--hidden", "6,6", "--seed", "3"])
     assert res.exit_code == 0, res.output
     assert "samples/s" in res.output and "final cost per sample" in res.output and "model.pt" in res.output
@@ -240,6 +241,7 @@ def test_cli_train_and_resume(dataset, tmp_path):
     res = runner.invoke(cli(), args + ["--epochs", "2", "--resume"])
     assert res.exit_code == 0, res.output
     assert "2 epochs (1 this run)" in res.output
+    assert list((out / "tb").glob("events.out.tfevents.*"))
     assert load_model(out).meta["architecture"]["layers"] == [18, 6, 6, 2]
     assert load_model(out).meta["training"]["seed"] == 3
 

@@ -23,10 +23,12 @@ def test_mass_calibration_gives_rest_density_everywhere():
     # issue 2: with m = rho0 dx^2 the lattice sums to 1.0008 rho0; the calibrated mass gives rho0
     assert lattice_sum(1.0, 1.0) == pytest.approx(1.0008, abs=2e-4)
     assert particle_mass(1000.0, 1.0, 1.0) == pytest.approx(1000.0 / lattice_sum(1.0, 1.0))
-    scene = scene_from_dict({"domain": {"cells": [20, 20]}, "fluid": [{"min": [1, 1], "max": [19, 19]}]})
+    scene = scene_from_dict({"domain": {"cells": [20, 20]}, "fluid": [{"min": [1, 1], "max": [19, 19]}],
+                             "physics": {"gravity": [0.0, 0.0], "sound_speed": 100.0}})
     sim = make_simulation(scene)
     sim.prepare()
-    # a box full of fluid: every particle, wall neighbours included, is at rest density
+    # a box full of fluid without gravity: every particle, wall neighbours included, is at rest
+    # density, so nothing pushes
     assert np.allclose(sim.rho, 1000.0, rtol=1e-9)
     assert np.abs(sim.f_p).max() < 1e-6 * sim.params.m * 9.81
 
@@ -51,7 +53,7 @@ def test_internal_forces_conserve_momentum(seed):
     rho = rng.uniform(900.0, 1100.0, n)
     p = rng.uniform(0.0, 1e5, n)
     f = np.empty((n, 2))
-    pressure_force(xs, rho, p, start, xb, start_b, 1.0, grid.ncx, grid.ncy, 1.0, 1.0, 1.0, f)
+    pressure_force(xs, rho, p, start, xb, np.zeros(0), start_b, 1.0, grid.ncx, grid.ncy, 1.0, 1.0, 1.0, f)
     assert np.abs(f.sum(axis=0)).max() < 1e-9 * np.abs(f).sum()      # pairwise antisymmetric
     v = rng.normal(0.0, 3.0, (n, 2))
     a = np.empty((n, 2))

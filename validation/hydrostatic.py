@@ -1,10 +1,10 @@
 """Hydrostatic validation: a resting pool; pressure against depth vs rho0 g d, and stillness.
 
 Pressure snapshots carry sound waves, so pressures are averaged over the last `--average`
-seconds. Target: within 5% of rho0 g d away from the free surface (depth > 3 cells), and the
-fluid stays at rest (mean speed over the second half of the run).
+seconds. Target: within 5% of rho0 g d away from the free surface (depth > 3 cells, down to
+the floor), and the fluid stays at rest (mean speed over the second half of the run).
 
-    python validation/hydrostatic.py [--seconds 4] [--average 2] [--out validation/results]
+    python validation/hydrostatic.py [--seconds 10] [--average 3] [--out validation/results]
 """
 
 from __future__ import annotations
@@ -44,14 +44,15 @@ def run(seconds: float, average: float, progress: bool = True) -> dict:
     speed = np.linalg.norm(tr.velocities[:, fl], axis=-1).mean(axis=1)
     half = tr.times >= tr.times[-1] / 2
     return {"depth": d_mean[ok].tolist(), "p": p_mean[ok].tolist(), "p_ref": p_ref[ok].tolist(),
+
             "max_rel_error": float(rel.max()), "mean_rel_error": float(rel.mean()),
             "rest_speed": float(speed[half].mean()), "speed": speed.tolist(), "times": tr.times.tolist()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=4.0)
-    ap.add_argument("--average", type=float, default=2.0)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--average", type=float, default=3.0)
     ap.add_argument("--out", default="validation/results")
     a = ap.parse_args()
     r = run(a.seconds, a.average)
@@ -65,6 +66,7 @@ def main() -> None:
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(9, 3.8), dpi=110)
     ax.plot(np.array(r["p_ref"]) / 1e3, r["depth"], "k--", label="rho0 g d")
     ax.plot(np.array(r["p"]) / 1e3, r["depth"], "o", ms=3, label=f"WCSPH, mean of last {a.average:g} s")
+
     ax.invert_yaxis()
     ax.set_xlabel("pressure [kPa]")
     ax.set_ylabel("depth d [cells]")

@@ -32,7 +32,13 @@ def _fmt(value: Any) -> str:
     return "-" if value is None else str(value)
 
 
+def _short(text: str, limit: int = 40) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _id_list(ids: list[int], limit: int = 20) -> str:
+    if not ids:
+        return "-"
     text = ", ".join(map(str, ids[:limit]))
     return text + (f", ... ({len(ids)} in all)" if len(ids) > limit else "")
 
@@ -53,7 +59,7 @@ def info_command(
     t = Table("item", "value", title=f"dataset {dataset}", title_justify="left")
     t.add_row("format", f"{_fmt(s['format'])} v{_fmt(s['format_version'])}, nnsph {_fmt(s['nnsph_version'])}")
     t.add_row("samples", f"{s['samples']:,}")
-    t.add_row("simulations", str(s["sims"]))
+    t.add_row("simulations with samples", str(s["sims"]))
     extra = {k: v for k, v in s["counts"].items() if k != "samples"}
     if extra:
         t.add_row("counts (metadata)", _fmt(extra))
@@ -71,16 +77,20 @@ def info_command(
     console.print(t)
     info = s["shards_info"]
     if isinstance(info, list) and info:
-        columns: list[str] = []
+        columns: list[str] = ["file", "scene", "seed", "source", "gravity_multiplier", "rotations", "samples",
+                              "status"]  # these first (if present), the rest as found
         for row in info:
             for key in row if isinstance(row, dict) else ():
                 if key not in columns:
                     columns.append(key)
+        columns = [c for c in columns if any(isinstance(r, dict) and c in r for r in info)]
         st = Table(*columns, title="shards_info", title_justify="left")
         for row in info:
             row = row if isinstance(row, dict) else {}
-            st.add_row(*(_fmt(row.get(c)) for c in columns))
+            st.add_row(*(_short(_fmt(row.get(c))) for c in columns))
         console.print(st)
+    else:
+        console.print("no per-shard scene/seed info (metadata has no shards_info list)", highlight=False)
     for problem in s["problems"]:
         console.print(f"[yellow]warning:[/yellow] {problem}", highlight=False)
 
@@ -142,6 +152,9 @@ def export_command(
         f"acc_std {_fmt(meta['acc_std'])} (per frame)\nwrote {Path(out) / 'metadata.json'} and train/valid/test.h5",
         highlight=False,
     )
+    if meta["num_frames_train"] < 8:
+        console.print(f"[yellow]warning:[/yellow] {meta['num_frames_train']} frames per training trajectory; "
+                      "LagrangeBench's default input_seq_length 6 needs at least 8", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

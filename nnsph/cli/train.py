@@ -29,8 +29,10 @@ def train_command(
     batch_size: Annotated[int | None, typer.Option(min=1, help="Batch size (default 1000).")] = None,
     lr: Annotated[float | None, typer.Option(help="Adam learning rate (default 0.001).")] = None,
     l2: Annotated[float | None, typer.Option(help="L2 regularisation lambda (default 0.001).")] = None,
-    resume: Annotated[bool, typer.Option(help="Continue the run checkpointed in --out (options left out are taken from it).")] = False,
-    threads: Annotated[int | None, typer.Option(min=1, help="Torch CPU threads (default: torch's choice; 1 is often faster on a busy machine).")] = None,
+    resume: Annotated[bool, typer.Option(
+        help="Continue the run checkpointed in --out (options left out are taken from it).")] = False,
+    threads: Annotated[int | None, typer.Option(
+        min=1, help="Torch CPU threads (default: torch's choice; 1 is often faster on a busy machine).")] = None,
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard logs to OUT/tb.")] = True,
     progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
 ) -> None:

@@ -27,8 +27,8 @@ from nnsph.grid.transfer import (
     splat_scatter,
 )
 
-# Feature k < 9 is p[i+di, j+dj], k >= 9 flag[i+di, j+dj], with k % 9 = 3 (di + 1) + (dj + 1); di along x.
-FEATURE_ORDER = [f"{name}[{di:+d},{dj:+d}]" for name in ("p", "flag") for di in (-1, 0, 1) for dj in (-1, 0, 1)]
+# Feature k < 9 is pressure[i+di, j+dj], k >= 9 flag[i+di, j+dj], with k % 9 = 3 (di + 1) + (dj + 1); di along x.
+FEATURE_ORDER = [f"{name}[{di:+d},{dj:+d}]" for name in ("pressure", "flag") for di in (-1, 0, 1) for dj in (-1, 0, 1)]
 N_FEATURES = len(FEATURE_ORDER)
 
 

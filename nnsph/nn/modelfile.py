@@ -138,17 +138,21 @@ def load_model(path) -> LoadedModel:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types (RuntimeError, UnpicklingError, EOFError, ...)
-        raise ModelFileError(f"{path}: unreadable model file ({type(exc).__name__}; truncated or not an nnsph model?)") from None
+        raise ModelFileError(
+            f"{path}: unreadable model file ({type(exc).__name__}; truncated or not an nnsph model?)"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ModelFileError(f"{path}: not an nnsph model file (no format {FORMAT!r} marker)")
     if payload.get("format_version") != FORMAT_VERSION:
-        raise ModelFileError(f"{path}: model format version {payload.get('format_version')!r}, this nnsph reads {FORMAT_VERSION}")
+        version = payload.get("format_version")
+        raise ModelFileError(f"{path}: model format version {version!r}, this nnsph reads {FORMAT_VERSION}")
     meta, state = payload.get("meta"), payload.get("state_dict")
     if not isinstance(meta, dict) or not isinstance(state, dict):
         raise ModelFileError(f"{path}: model file lacks 'meta' or 'state_dict'")
     arch = meta.get("architecture") or {}
     layers = arch.get("layers")
-    if arch.get("type") != "mlp" or arch.get("activation") != "tanh" or not isinstance(layers, list) or len(layers) < 2:
+    known = (arch.get("type"), arch.get("activation")) == ("mlp", "tanh")
+    if not known or not isinstance(layers, list) or len(layers) < 2:
         raise ModelFileError(f"{path}: unsupported architecture {arch!r}")
     try:
         net = MLP(layers[0], layers[1:-1], layers[-1])
@@ -160,7 +164,7 @@ def load_model(path) -> LoadedModel:
         raise ModelFileError(f"{path}: inconsistent model file: {exc}") from None
     if divisors.shape != (layers[0],) or not (divisors > 0).all() or not force_max > 0:
         raise ModelFileError(f"{path}: normalization bounds do not match the {layers[0]} inputs")
-    net.eval()
+    net.eval().requires_grad_(False)  # inference only: no autograd graph even outside inference_mode
     return LoadedModel(net=net, meta=meta, path=path, input_divisors=divisors, force_max=force_max)
 
 

@@ -175,7 +175,9 @@ def _load_checkpoint(path: Path) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # any torch/zip/unpickling failure means the file is unusable
-        raise TrainError(f"{path}: unreadable checkpoint ({type(exc).__name__}); delete it to start over") from None
+        raise TrainError(
+            f"{path}: unreadable checkpoint ({type(exc).__name__}); delete it to start over"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise TrainError(f"{path}: not an nnsph training checkpoint")
     return ckpt
@@ -199,7 +201,9 @@ def _check_resumable(ckpt: dict, config: TrainConfig, data_hash: str, path: Path
     if ckpt["dataset_hash"] != data_hash:
         raise TrainError(f"{path}: checkpoint was trained on a different dataset (metadata hash differs)")
     if len(ckpt["history"]) > config.epochs:
-        raise TrainError(f"{path}: checkpoint already has {len(ckpt['history'])} epochs, more than epochs={config.epochs}")
+        raise TrainError(
+            f"{path}: checkpoint already has {len(ckpt['history'])} epochs, more than epochs={config.epochs}"
+        )
 
 
 def _prepare(dataset_dir: Path):
@@ -327,8 +331,9 @@ def train(dataset_dir, out_dir, config: TrainConfig = TrainConfig(), *, resume: 
 
                 train_epoch(trainer, x_tr, y_tr, config.batch_size, shuffle, report)
                 t1 = time.perf_counter()
-                row = {"epoch": epoch, "train_cost": mean_c0(net, x_tr, y_tr), "test_cost": mean_c0(net, x_te, y_te)}
-                row.update(seconds=time.perf_counter() - t0, train_seconds=t1 - t0, samples_per_s=n_train / (t1 - t0))
+                row = {"epoch": epoch, "train_cost": mean_c0(net, x_tr, y_tr),
+                       "test_cost": mean_c0(net, x_te, y_te), "seconds": time.perf_counter() - t0,
+                       "train_seconds": t1 - t0, "samples_per_s": n_train / (t1 - t0)}
                 history.append(row)
                 _save_checkpoint(ckpt_path, config, data_hash, trainer, shuffle, history)
                 _write_history(out_dir / HISTORY_NAME, history)
@@ -340,8 +345,9 @@ def train(dataset_dir, out_dir, config: TrainConfig = TrainConfig(), *, resume: 
             writer.close()
 
     final = history[-1]
-    model_meta["training"] = {**config.to_json(), "epochs_done": len(history), "n_train": n_train, "n_test": n_test,
-                              "final_train_cost": final["train_cost"], "final_test_cost": final["test_cost"]}
+    model_meta["training"] = {**config.to_json(), "epochs_done": len(history), "n_train": n_train,
+                              "n_test": n_test, "final_train_cost": final["train_cost"],
+                              "final_test_cost": final["test_cost"]}
     model_path = save_model(out_dir, net, model_meta)
     plot_path = plot_cost(history, out_dir / "cost.png")
     files = (model_path, out_dir / HISTORY_NAME, plot_path, ckpt_path) + ((out_dir / "tb",) if tensorboard else ())

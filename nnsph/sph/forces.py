@@ -2,9 +2,16 @@
 
 Pressure force (thesis 3.1; Becker & Teschner 2007 eq. 5):
     f_i = -sum_j m_i m_j (p_i / rho_i^2 + p_j / rho_j^2) grad W_ij
-Boundary particles b mirror the fluid particle's pressure and density (p_b = p_i,
-rho_b = rho_i), so their term is -m_i m_b (2 p_i / rho_i^2) grad W_ib: the push of the walls
-is part of the per-particle pressure force that later issues use as ground truth.
+Boundary particles b carry their own pressure, extrapolated from the fluid each step
+(Adami, Hu & Adams 2012, eq. 27; `wall_pressure`):
+    p_b = [sum_f p_f W_bf + g . sum_f rho_f (x_b - x_f) W_bf] / sum_f W_bf,
+    rho_b = rho0 (p_b / B + 1)^(1 / gamma),
+and push with -m_i m_b (p_i / rho_i^2 + p_b / rho_b^2) grad W_ib. Mirroring p_b = p_i leaves a
+wall column without the hydrostatic gradient and pumped a circulation along the walls of a
+resting pool; Akinci's one-sided p_i / rho_i^2 halves the floor's push, so the bottom rows
+compress to twice their hydrostatic pressure. m_b = m: wall particles continue the fluid
+lattice, so a fluid particle at rest beside a wall sums to rho0. The push of the walls is part
+of the per-particle pressure force that later issues use as ground truth.
 
 Artificial viscosity (Becker & Teschner 2007 eqs. 11-12):
     a_i = -sum_j m_j Pi_ij grad W_ij,
@@ -18,7 +25,43 @@ import math
 
 from numba import njit, prange
 
-from nnsph.sph.kernel import dW_over_r
+from nnsph.sph.kernel import W, dW_over_r
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def wall_pressure(xb, x, rho, p, cell_start, inv, ncx, ncy, h, gx, gy, rho0, B, gamma, ab_out):
+    """p_b / rho_b^2 of every boundary particle xb[nb, 2] from the fluid x[n, 2] (sorted by cell)."""
+    r2max = 4.0 * h * h
+    for b in prange(xb.shape[0]):
+        xw = xb[b, 0]
+        yw = xb[b, 1]
+        cx = min(max(int(xw * inv), 0), ncx - 1)
+        cy = min(max(int(yw * inv), 0), ncy - 1)
+        sw = 0.0
+        sp = 0.0
+        sgx = 0.0
+        sgy = 0.0
+        x0 = max(cx - 2, 0)
+        x1 = min(cx + 2, ncx - 1) + 1
+        for gy_ in range(max(cy - 2, 0), min(cy + 3, ncy)):
+            row = gy_ * ncx
+            for j in range(cell_start[row + x0], cell_start[row + x1]):
+                dx = xw - x[j, 0]
+                dy = yw - x[j, 1]
+                r2 = dx * dx + dy * dy
+                if r2 < r2max:
+                    w = W(math.sqrt(r2), h)
+                    sw += w
+                    sp += p[j] * w
+                    sgx += rho[j] * dx * w
+                    sgy += rho[j] * dy * w
+        if sw > 0.0:
+            pb = (sp + gx * sgx + gy * sgy) / sw
+            pb = pb if pb > 0.0 else 0.0
+        else:
+            pb = 0.0
+        rb = rho0 * (pb / B + 1.0) ** (1.0 / gamma)
+        ab_out[b] = pb / (rb * rb)
 
 
 @njit(inline="always", fastmath=True, cache=True)
@@ -30,7 +73,7 @@ def visc_pi(vdotx, r2, rho_sum, k, eps_h2):
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def pressure_force(x, rho, p, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, f_out):
+def pressure_force(x, rho, p, cell_start, xb, ab, cell_start_b, inv, ncx, ncy, m, mb, h, f_out):
     """Pressure force f_out[n, 2] [mass length / s^2] on fluid particles sorted by cell."""
     r2max = 4.0 * h * h
     for i in prange(x.shape[0]):
@@ -60,11 +103,11 @@ def pressure_force(x, rho, p, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb
                 dy = yi - xb[j, 1]
                 r2 = dx * dx + dy * dy
                 if r2 < r2max:
-                    s = dW_over_r(math.sqrt(r2), h)
+                    s = (ai + ab[j]) * dW_over_r(math.sqrt(r2), h)
                     bx += s * dx
                     by += s * dy
-        f_out[i, 0] = -m * (m * fx + mb * 2.0 * ai * bx)
-        f_out[i, 1] = -m * (m * fy + mb * 2.0 * ai * by)
+        f_out[i, 0] = -m * (m * fx + mb * bx)
+        f_out[i, 1] = -m * (m * fy + mb * by)
 
 
 @njit(parallel=True, fastmath=True, cache=True)
@@ -109,7 +152,7 @@ def viscosity(x, v, rho, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, 
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def pressure_viscosity(x, v, rho, p, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, alpha, c0,
+def pressure_viscosity(x, v, rho, p, cell_start, xb, ab, cell_start_b, inv, ncx, ncy, m, mb, h, alpha, c0,
                        no_slip, f_out, a_out):
     """`pressure_force` and `viscosity` in one neighbour pass (same terms; tests check equality)."""
     r2max = 4.0 * h * h
@@ -150,14 +193,15 @@ def pressure_viscosity(x, v, rho, p, cell_start, xb, cell_start_b, inv, ncx, ncy
                 r2 = dx * dx + dy * dy
                 if r2 < r2max:
                     g = dW_over_r(math.sqrt(r2), h)
-                    bx += g * dx
-                    by += g * dy
+                    s = (ai + ab[j]) * g
+                    bx += s * dx
+                    by += s * dy
                     if no_slip:
                         vx = 2.0 * (v[i, 0] * dx + v[i, 1] * dy)
                         s = mb * visc_pi(vx, r2, 2.0 * rho[i], k, eps_h2) * g
                         ax += s * dx
                         ay += s * dy
-        f_out[i, 0] = -m * (m * fx + mb * 2.0 * ai * bx)
-        f_out[i, 1] = -m * (m * fy + mb * 2.0 * ai * by)
+        f_out[i, 0] = -m * (m * fx + mb * bx)
+        f_out[i, 1] = -m * (m * fy + mb * by)
         a_out[i, 0] = ax
         a_out[i, 1] = ay

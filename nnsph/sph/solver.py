@@ -19,7 +19,7 @@ from nnsph.scene.config import Scene, fluid_block_points
 from nnsph.sph import boundary as bnd
 from nnsph.sph.density import density
 from nnsph.sph.eos import pressure
-from nnsph.sph.forces import pressure_force, pressure_viscosity, viscosity
+from nnsph.sph.forces import pressure_force, pressure_viscosity, viscosity, wall_pressure
 from nnsph.sph.integrator import advance, health
 from nnsph.sph.neighbours import CellGrid, gather_int, gather_rows, sort_by_cell
 
@@ -124,13 +124,15 @@ class WCSPHPressure:
                     P.m, P.mb, P.h, rho_out)
         with sim.timers.section("pressure"):
             pressure(rho_out, P.rho0, P.B, P.gamma, p_out)
+            wall_pressure(sim.xb, sim.x, rho_out, p_out, nb.cell_start, nb.inv, nb.grid.ncx, nb.grid.ncy, P.h,
+                          P.gravity[0], P.gravity[1], P.rho0, P.B, P.gamma, sim.ab)
         with sim.timers.section("pressure_forces"):
             if self.fuses_viscosity:
-                pressure_viscosity(sim.x, sim.v, rho_out, p_out, nb.cell_start, sim.xb, nb.cell_start_b, nb.inv,
+                pressure_viscosity(sim.x, sim.v, rho_out, p_out, nb.cell_start, sim.xb, sim.ab, nb.cell_start_b, nb.inv,
                                    nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, P.alpha, P.c0, P.no_slip,
                                    f_out, a_out)
             else:
-                pressure_force(sim.x, rho_out, p_out, nb.cell_start, sim.xb, nb.cell_start_b, nb.inv,
+                pressure_force(sim.x, rho_out, p_out, nb.cell_start, sim.xb, sim.ab, nb.cell_start_b, nb.inv,
                                nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, f_out)
 
 
@@ -166,6 +168,7 @@ class Simulation:
     v: np.ndarray            # [n, 2]
     ids: np.ndarray          # [n] original index of each sorted slot
     xb: np.ndarray           # [nb, 2] boundary particles (sorted by cell)
+    ab: np.ndarray           # [nb] p_b / rho_b^2 of the boundary particles (WCSPH wall pressure)
     solid: np.ndarray        # [nx, ny] bool
     nbrs: Neighbours
     t: float = 0.0
@@ -305,7 +308,7 @@ def make_simulation(scene: Scene, pressure_model: PressureModel | None = None,
                       cell_start_b=cell_start_b, cell_of=np.empty(n, np.int64), order=np.empty(n, np.int64))
     return Simulation(
         scene=scene, params=P, pressure_model=pressure_model or WCSPHPressure(), x=x, v=v,
-        ids=np.arange(n, dtype=np.int64), xb=xb, solid=solid, nbrs=nbrs, timers=timers or Timers(),
+        ids=np.arange(n, dtype=np.int64), xb=xb, ab=np.zeros(len(xb)), solid=solid, nbrs=nbrs, timers=timers or Timers(),
         rho=np.empty(n), p=np.empty(n), f_p=np.empty((n, 2)), a_visc=np.empty((n, 2)),
         _x2=np.empty((n, 2)), _v2=np.empty((n, 2)), _ids2=np.empty(n, np.int64), _clipped=np.zeros(n, np.int8),
     )

@@ -1,0 +1,217 @@
+"""The neural pressure force (thesis 4.4, 4.4.1) and the oracle that replays the ground truth.
+
+Both are `PressureModel`s plugged into the shared WCSPH step (`nnsph.sph.solver`), which also
+does the collision enforcement of 4.4.1 and, as `fuses_viscosity` is False, the WCSPH
+artificial viscosity from the density filled in here (thesis 8.1: viscosity stays WCSPH).
+
+Per step, for the fluid in the simulation's (sorted) order, without neighbour lists:
+
+1. density grid (splat of the particle mass) -> density at the particles by bilinear
+   interpolation (`rho_out`) -> pseudo pressure p_j = max(0, p0 ((rho_j / rho0)^gamma - 1))
+   (`p_out`) -> pseudo-pressure grid (splat of p_j dx^2) (4.1.1, 4.1.2);
+2. the 18 features of every *active* cell, one whose nine pressures are not all zero (4.1);
+3. network output minus the output for the same cell with its nine pressures set to zero
+   (bias removal, 4.4.1). The second term depends only on the static flag grid, so it is
+   computed once per scene for every cell. An inactive cell's features equal its zero-pressure
+   features, so its force is exactly zero and skipping it is exact;
+4. de-normalisation (x force_max) and bilinear interpolation of the cell forces to the
+   particles (4.4).
+
+Units of step 4 (the convention the oracle test pins down): the training targets are cell
+forces F_c = sum_j w_c(x_j) f_j, the per-particle pressure forces f_j [mass length / s^2]
+splatted with the reverse bilinear (area) weights w_c (4.1.4); the force on particle i is
+f_i = sum_c w_c(x_i) F_c, the plain bilinear interpolation of the cell forces, with no
+rescaling. A cell holds about one particle at rest density, so F_c is about one particle's
+force there; `OraclePressure` (targets in place of predictions) shows what this round trip
+alone does to the WCSPH forces.
+
+The pseudo pressure uses the model's p0 (the stiffness its features were generated with,
+normally the Tait B of the training scenes); a scene whose B differs gets a note in `notes`.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from numba import njit, prange
+
+from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, flag_grid, pseudo_pressure
+from nnsph.grid.transfer import grid_to_particles
+from nnsph.neural.mlp import make_forward
+from nnsph.nn.modelfile import LoadedModel, ModelFileError, ModelSpecError, check_spec, load_model
+from nnsph.scene.config import Scene
+from nnsph.sph.kernel import SUPPORT
+from nnsph.sph.solver import SPHParams, Timers, WCSPHPressure
+
+ORACLE = "oracle"  # --model value that selects `OraclePressure`
+_QUANTITY_ALIASES = {"p": "pressure", "pressure": "pressure", "flag": "flag"}
+_OFF = Timers()  # disabled timers: sections are no-ops
+
+
+def bundled_model_path() -> Path:
+    """Path of the bundled default model, nnsph/pretrained/model.pt (may not exist)."""
+    return Path(str(resources.files("nnsph") / "pretrained" / "model.pt"))
+
+
+def _parse_feature(name: str) -> tuple[str, int, int]:
+    """"p[-1,+0]" or "pressure[-1,0]" -> ("pressure", -1, 0)."""
+    quantity, _, rest = name.partition("[")
+    di, dj = rest.rstrip("]").split(",")
+    return _QUANTITY_ALIASES.get(quantity, quantity), int(di), int(dj)
+
+
+def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
+    """Raise `ModelSpecError` unless the model's feature spec fits `scene`; returns notes.
+
+    Must match: cell size, kernel and support, rest density, gamma, and the feature layout
+    (3x3 pressures then 3x3 flags, x offset first; "p[..]" and "pressure[..]" names are the same).
+    p0 is taken from the model; a different scene stiffness B is only noted. A model trained on
+    actual pressures (thesis 5.3) still predicts from pseudo pressures, also noted.
+    """
+    P = SPHParams.from_scene(scene)
+    check_spec(meta, {"cell_size": scene.dx, "kernel": "cubic_spline", "support": SUPPORT * scene.h,
+                      "rest_density": P.rho0, "gamma": P.gamma})
+    spec = meta["feature_spec"]
+    order = spec.get("feature_order") or []
+    try:
+        same = [_parse_feature(n) for n in order] == [_parse_feature(n) for n in FEATURE_ORDER]
+    except ValueError:
+        same = False
+    if not same:
+        raise ModelSpecError([("feature_order", order, list(FEATURE_ORDER))])
+    notes = []
+    p0 = float(spec["p0"])
+    if not np.isclose(p0, P.B, rtol=1e-6):
+        notes.append(f"pseudo pressure uses the model's p0 = {p0:.6g}; this scene's Tait B is {P.B:.6g}")
+    if spec.get("pressure_source", "pseudo") != "pseudo":
+        notes.append(f"model trained on {spec['pressure_source']} pressures; predicting from pseudo pressures "
+                     "(thesis 5.3)")
+    return notes
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def debias_to_grid(pred, cells, bias, scale, f_flat):
+    """f_flat[cells[r]] = (pred[r] - bias[cells[r]]) * scale for the active cells (4.4.1, 4.4).
+
+    pred float32 [m, 2] network outputs of the cells `cells` [m]; bias float32 [nx * ny, 2]
+    zero-pressure outputs of every cell; scale = force_max; f_flat [nx * ny, 2]. Other rows
+    are left alone (the caller zeroes them).
+    """
+    for r in prange(cells.shape[0]):
+        c = cells[r]
+        f_flat[c, 0] = (np.float64(pred[r, 0]) - bias[c, 0]) * scale
+        f_flat[c, 1] = (np.float64(pred[r, 1]) - bias[c, 1]) * scale
+
+
+class NeuralPressure:
+    """Neural `PressureModel` (thesis 4.4): grids -> features -> network -> particle forces.
+
+    backend: "numba" (fused MLP, default) or "torch" (see `nnsph.neural.mlp`); method: grid
+    splat method of `GridWorkspace`. All buffers are sized once for the grid (nx * ny rows);
+    per-particle buffers on the first call. Timer sections: density_grid, pseudo_pressure_grid,
+    feature_vector, prediction (network + bias removal), interpolation.
+    """
+
+    name = "neural"
+    fuses_viscosity = False
+
+    def __init__(self, scene: Scene, model: LoadedModel, backend: str = "numba", method: str = "scatter"):
+        sizes = model.net.sizes
+        if (sizes[0], sizes[-1]) != (len(FEATURE_ORDER), 2):
+            raise ModelSpecError([("architecture", list(sizes), f"{len(FEATURE_ORDER)} inputs, 2 outputs")])
+        self.notes = check_model_for_scene(model.meta, scene)
+        P = SPHParams.from_scene(scene)
+        self.model = model
+        self.m, self.rho0, self.gamma = P.m, P.rho0, P.gamma
+        self.p0 = float(model.meta["feature_spec"]["p0"])
+        self.dx = scene.dx
+        self.force_max = float(model.force_max)
+        nx, ny = scene.shape
+        self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, method)
+        self.flags = flag_grid(scene.solid_mask())
+        self.mlp = make_forward(model.net, model.input_divisors.numpy(), backend, nx * ny)
+        self.backend = backend
+        self.pred = np.zeros((nx * ny, 2), dtype=np.float32)
+        self.bias = self._zero_pressure_outputs()
+        self.n_active = 0  # active cells in the last call
+        self.active_total = 0  # summed over calls (mean = active_total / calls)
+        self.calls = 0
+
+    def _zero_pressure_outputs(self) -> np.ndarray:
+        """Network outputs float32 [nx * ny, 2] of every cell with all nine pressures zero (4.4.1)."""
+        feats = self.ws.cell_features(np.zeros_like(self.ws.p_grid), self.flags)
+        return self.mlp.forward(feats, self.pred).copy()
+
+    def cell_forces(self, p_grid: np.ndarray, timers: Timers = _OFF) -> np.ndarray:
+        """Bias-free predicted cell forces (nx, ny, 2) [force] for a pressure grid (nx, ny); a view
+        of the workspace's force grid, overwritten by the next call."""
+        ws = self.ws
+        with timers.section("feature_vector"):
+            cells = ws.active_cells(p_grid)
+            feats = ws.cell_features(p_grid, self.flags, cells)
+        with timers.section("prediction"):
+            pred = self.mlp.forward(feats, self.pred[: cells.shape[0]])
+            ws.f_grid.fill(0.0)
+            debias_to_grid(pred, cells, self.bias, self.force_max, ws.f_grid.reshape(-1, 2))
+        self.n_active = int(cells.shape[0])
+        self.active_total += self.n_active
+        self.calls += 1
+        return ws.f_grid
+
+    def __call__(self, sim, rho_out, p_out, f_out, a_out):
+        ws, x, t = self.ws, sim.x, sim.timers
+        with t.section("density_grid"):
+            ws.density(x, self.m)
+        with t.section("pseudo_pressure_grid"):
+            grid_to_particles(ws.rho_grid, self.dx, x, rho_out)
+            pseudo_pressure(rho_out, self.rho0, self.p0, self.gamma, p_out)
+            p_grid = ws.pressure_grid(x, p_out)
+        f_grid = self.cell_forces(p_grid, t)
+        with t.section("interpolation"):
+            grid_to_particles(f_grid, self.dx, x, f_out)
+
+
+class OraclePressure:
+    """The exact ground-truth cell forces of the current state, through the neural step 4.
+
+    WCSPH pressure forces (density, pressure and force as `WCSPHPressure`, into a scratch
+    buffer) -> cell forces by reverse bilinear weights (the training targets, 4.1.4) -> bilinear
+    interpolation to the particles. rho_out, p_out are WCSPH's. A perfect network gives this run.
+    """
+
+    name = "oracle"
+    fuses_viscosity = False
+
+    def __init__(self, scene: Scene):
+        self.wcsph = WCSPHPressure(fuse=False)
+        self.ws = GridWorkspace(scene.shape, scene.dx, scene.h)
+        self.dx = scene.dx
+        self.f = np.zeros((0, 2))
+
+    def __call__(self, sim, rho_out, p_out, f_out, a_out):
+        if self.f.shape != f_out.shape:
+            self.f = np.zeros_like(f_out)
+        self.wcsph(sim, rho_out, p_out, self.f, a_out)
+        with sim.timers.section("forces_to_grid"):
+            f_grid = self.ws.forces_to_grid(sim.x, self.f)
+        with sim.timers.section("interpolation"):
+            grid_to_particles(f_grid, self.dx, sim.x, f_out)
+
+
+def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
+    """The pressure model for `nnsph simulate --solver neural --model DIR`.
+
+    model_dir: a model folder or model.pt; "oracle" for `OraclePressure`; None for the bundled
+    model (nnsph/pretrained/model.pt). Raises `ModelFileError` (no or bad model file) or
+    `ModelSpecError` (model does not fit the scene), both ValueErrors with a readable message.
+    """
+    if model_dir is not None and str(model_dir) == ORACLE:
+        return OraclePressure(scene)
+    if model_dir is None:
+        model_dir = bundled_model_path()
+        if not model_dir.is_file():
+            raise ModelFileError("no bundled model yet (nnsph/pretrained/ holds no model.pt); "
+                                 "pass --model MODEL_DIR with a trained model folder")
+    return NeuralPressure(scene, load_model(model_dir), backend)
