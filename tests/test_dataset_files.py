@@ -23,7 +23,7 @@ from nnsph.data.dataset import (
     write_metadata,
     write_shard,
 )
-from nnsph.grid.features import FEATURE_ORDER  # the real column names ("p[-1,+0]", "flag[...]")
+from nnsph.grid.features import FEATURE_ORDER  # the real column names ("pressure[-1,+0]", "flag[...]")
 
 SPEC = {"cell_size": 1.0, "kernel": "cubic_spline", "pressure_source": "pseudo",
         "rest_density": 1000.0, "p0": 1000.0, "gamma": 7.0, "feature_order": FEATURE_ORDER}

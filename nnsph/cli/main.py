@@ -128,7 +128,7 @@ def _register_optional() -> None:
     """Sub-command modules of later pipeline stages register themselves here."""
     import importlib
 
-    for mod in ("generate", "data", "train", "neural"):
+    for mod in ("generate", "data", "train", "neural", "reproduce"):
         try:
             m = importlib.import_module(f"nnsph.cli.{mod}")
         except ModuleNotFoundError as err:

@@ -32,7 +32,7 @@ def train_command(
     resume: Annotated[bool, typer.Option(
         help="Continue the run checkpointed in --out (options left out are taken from it).")] = False,
     threads: Annotated[int | None, typer.Option(
-        min=1, help="Torch CPU threads (default: torch's choice; 1 is often faster on a busy machine).")] = None,
+        min=1, help="Torch CPU threads (1 is the fastest at batch 1000 on 2 cores).")] = 1,
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard logs to OUT/tb.")] = True,
     progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
 ) -> None:
@@ -44,8 +44,6 @@ def train_command(
     from nnsph.nn.train import TrainConfig, TrainError, read_checkpoint_config, train
 
     console = Console(soft_wrap=True)  # long paths stay copy-pasteable
-    if threads is not None:
-        torch.set_num_threads(threads)
     overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "l2_lambda": l2,
                  "hidden": _parse_hidden(hidden) if hidden is not None else None}
     try:
@@ -55,7 +53,7 @@ def train_command(
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from None
         result = train(dataset, out, config, resume=resume, show_progress=progress, tensorboard=tensorboard,
-                       console=console)
+                       console=console, threads=threads)
     except (DatasetError, TrainError, ModelFileError) as exc:
         console.print(f"[red]error:[/red] {exc}", highlight=False)
         raise typer.Exit(1) from None

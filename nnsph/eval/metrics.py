@@ -336,12 +336,14 @@ def _run_metrics(traj: Trajectory, rest_density, h, mass, solid, cell_size, dire
     front = front_position(traj, cell_size, direction)
     n_solid = in_solids(traj, solid, cell_size)
     n_out = escaped(traj, solid.shape, cell_size)
+    speed = np.linalg.norm(traj.velocities[:, traj.fluid], axis=-1).mean(axis=1) if traj.n_frames else np.zeros(0)
     scalars = {
         "n_frames": traj.n_frames,
         "status": str(traj.attrs.get("status", "ok")),
         "density_error_mean": float(err_mean.mean()) if traj.n_frames else math.nan,
         "density_error_max": float(err_max.mean()) if traj.n_frames else math.nan,
         "rest_speed": rest_speed(traj),
+        "peak_mean_speed": float(speed.max(initial=0.0)),
         "ejected_fraction": ejected_fraction(traj, cell_size),
         "impact_frame": impact_frame(traj, cell_size),
         "in_solids": int(n_solid.max(initial=0)),
@@ -352,6 +354,7 @@ def _run_metrics(traj: Trajectory, rest_density, h, mass, solid, cell_size, dire
         "density_error_mean": err_mean,
         "density_error_max": err_max,
         "kinetic_energy": kinetic_energy(traj, mass),
+        "mean_speed": speed,
         "front_position": front,
         "in_solids": n_solid,
         "escaped": n_out,

@@ -68,7 +68,7 @@ def _forward(x, W, b, sizes, out, scratch):
                 for o in range(sizes[layer + 1]):
                     acc = hb[o]
                     bo = b[layer, o]
-                    for r in range(nr):
+                    for r in range(br):
                         acc[r] = bo
                     # four inputs per pass: 4 FMAs per accumulator load/store instead of 1
                     for k in range(0, k4, 4):
@@ -80,15 +80,15 @@ def _forward(x, W, b, sizes, out, scratch):
                         h1 = ha[k + 1]
                         h2 = ha[k + 2]
                         h3 = ha[k + 3]
-                        for r in range(nr):
+                        for r in range(br):
                             acc[r] += w0 * h0[r] + w1 * h1[r] + w2 * h2[r] + w3 * h3[r]
                     for k in range(k4, nin):
                         w = W[layer, k, o]
                         hk = ha[k]
-                        for r in range(nr):
+                        for r in range(br):
                             acc[r] += w * hk[r]
                     if layer < n_layers - 1:
-                        for r in range(nr):
+                        for r in range(br):
                             acc[r] = tanh32(acc[r])
                 ha, hb = hb, ha
             for o in range(sizes[n_layers]):

@@ -9,7 +9,8 @@ Per step, for the fluid in the simulation's (sorted) order, without neighbour li
 1. density grid (splat of the particle mass) -> density at the particles by bilinear
    interpolation (`rho_out`) -> pseudo pressure p_j = max(0, p0 ((rho_j / rho0)^gamma - 1))
    (`p_out`) -> pseudo-pressure grid (splat of p_j dx^2) (4.1.1, 4.1.2);
-2. the 18 features of every *active* cell, one whose nine pressures are not all zero (4.1);
+2. the 18 features of every *active* cell, one whose nine pressures are not all zero (4.1,
+   4.3.1; `active_cells_separable`, a faster twin of `nnsph.grid.features.active_cells`);
 3. network output minus the output for the same cell with its nine pressures set to zero
    (bias removal, 4.4.1). The second term depends only on the static flag grid, so it is
    computed once per scene for every cell. An inactive cell's features equal its zero-pressure
@@ -92,6 +93,45 @@ def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
 
 
 @njit(parallel=True, fastmath=True, cache=True)
+def active_cells_separable(p_grid, row_hit, hit, counts, cells):
+    """Flat indices (ascending) of the cells with a nonzero pressure in their 3x3 neighbourhood,
+    as `nnsph.grid.features.active_cells`, by a separable dilation: 3 reads per cell and pass
+    instead of 9 with bounds tests (~8x faster on a 64 x 64 grid).
+
+    p_grid (nx, ny); scratch row_hit, hit uint8 (nx, ny), counts int64 [nx + 1]; cells int64
+    [>= nx * ny]. Returns the view cells[:m].
+    """
+    nx, ny = p_grid.shape
+    for i in prange(nx):  # any nonzero among (i, j-1..j+1)
+        for j in range(ny):
+            h = p_grid[i, j] != 0.0
+            if j > 0:
+                h |= p_grid[i, j - 1] != 0.0
+            if j + 1 < ny:
+                h |= p_grid[i, j + 1] != 0.0
+            row_hit[i, j] = h
+    for i in prange(nx):  # ... among rows i-1..i+1, and the count per row
+        a0 = max(i - 1, 0)
+        a1 = min(i + 1, nx - 1)
+        n = 0
+        for j in range(ny):
+            h = row_hit[a0, j] | row_hit[i, j] | row_hit[a1, j]
+            hit[i, j] = h
+            n += h
+        counts[i + 1] = n
+    counts[0] = 0
+    for i in range(nx):  # row offsets, so rows compact in parallel
+        counts[i + 1] += counts[i]
+    for i in prange(nx):
+        m = counts[i]
+        for j in range(ny):
+            if hit[i, j]:
+                cells[m] = i * ny + j
+                m += 1
+    return cells[: counts[nx]]
+
+
+@njit(parallel=True, fastmath=True, cache=True)
 def debias_to_grid(pred, cells, bias, scale, f_flat):
     """f_flat[cells[r]] = (pred[r] - bias[cells[r]]) * scale for the active cells (4.4.1, 4.4).
 
@@ -134,6 +174,9 @@ class NeuralPressure:
         self.mlp = make_forward(model.net, model.input_divisors.numpy(), backend, nx * ny)
         self.backend = backend
         self.pred = np.zeros((nx * ny, 2), dtype=np.float32)
+        self._row_hit = np.zeros((nx, ny), dtype=np.uint8)
+        self._hit = np.zeros((nx, ny), dtype=np.uint8)
+        self._counts = np.zeros(nx + 1, dtype=np.int64)
         self.bias = self._zero_pressure_outputs()
         self.n_active = 0  # active cells in the last call
         self.active_total = 0  # summed over calls (mean = active_total / calls)
@@ -149,7 +192,7 @@ class NeuralPressure:
         of the workspace's force grid, overwritten by the next call."""
         ws = self.ws
         with timers.section("feature_vector"):
-            cells = ws.active_cells(p_grid)
+            cells = active_cells_separable(p_grid, self._row_hit, self._hit, self._counts, ws.cells)
             feats = ws.cell_features(p_grid, self.flags, cells)
         with timers.section("prediction"):
             pred = self.mlp.forward(feats, self.pred[: cells.shape[0]])

@@ -290,7 +290,8 @@ def _log_epoch(writer: SummaryWriter | None, row: dict) -> None:
 
 
 def train(dataset_dir, out_dir, config: TrainConfig = TrainConfig(), *, resume: bool = False,
-          show_progress: bool = True, tensorboard: bool = True, console: Console | None = None) -> TrainResult:
+          show_progress: bool = True, tensorboard: bool = True, console: Console | None = None,
+          threads: int | None = 1) -> TrainResult:
     """Train on DATASET_DIR into OUT_DIR (see the module docstring for the files written).
 
     With ``resume``, continue from ``OUT_DIR/checkpoint.pt`` at its last finished epoch
@@ -298,6 +299,11 @@ def train(dataset_dir, out_dir, config: TrainConfig = TrainConfig(), *, resume: 
     config and seed give the same weights on the same machine and thread count, also across
     an interruption and resume.
     """
+    if threads is not None:
+        # one torch thread: at batch 1000 the per-op overhead dominates, a second thread only
+        # adds synchronisation (1.3M vs 1.1M samples/s here), and in a process that also ran
+        # Numba's parallel kernels the two thread pools fight (11k samples/s measured).
+        torch.set_num_threads(threads)
     dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
     ckpt_path = out_dir / CHECKPOINT_NAME
     if ckpt_path.exists() and not resume:

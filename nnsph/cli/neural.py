@@ -1,0 +1,136 @@
+"""``nnsph evaluate`` and ``nnsph bench``: the neural solver against WCSPH (thesis chapter 5, Table 6.1)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+MODEL_HELP = 'Trained model folder (or model.pt); "oracle" replays the ground-truth cell forces; default: the bundled model.'
+
+
+def _load_scene(console: Console, scene: str, overrides: list[str]):
+    from nnsph.scene.config import SceneError, load_scene
+
+    try:
+        return load_scene(scene, overrides)
+    except SceneError as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(2) from None
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def evaluate_command(
+    scene: Annotated[str, typer.Argument(help="Bundled scene name or scene TOML.")],
+    model: Annotated[Optional[str], typer.Option("--model", help=MODEL_HELP)] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default eval/<scene>).")] = None,
+    frames: Annotated[Optional[int], typer.Option("--frames", min=2, help="Override the number of frames.")] = None,
+    set_: Annotated[list[str], typer.Option("--set", help="Override a scene key, e.g. physics.viscosity=0.1.")] = [],
+    threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="Numba threads (default: auto).")] = None,
+    video: Annotated[bool, typer.Option(help="Write the side-by-side video.")] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
+) -> None:
+    """Run WCSPH and the neural model from the same state; write metrics.json, plots, video, strips."""
+    from nnsph.neural.evaluate import evaluate
+    from nnsph.nn.modelfile import ModelFileError, ModelSpecError
+
+    console = Console(soft_wrap=True)
+    sc = _load_scene(console, scene, set_)
+    out = out or Path("eval") / sc.name
+    try:
+        report = evaluate(sc, model, out, frames=frames, threads=threads, progress=not quiet, video=video)
+    except (ModelFileError, ModelSpecError) as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(2) from None
+    run = report["run"]
+    t = Table("metric", "WCSPH", run["solver"], title=f"{sc.name}: WCSPH vs {run['solver']} ({run['n_fluid']} fluid particles)")
+    ref, mod = report["reference"], report["model"]
+    for key in ("n_frames", "density_error_mean", "density_error_max", "rest_speed", "ejected_fraction",
+                "impact_frame", "in_solids", "escaped"):
+        t.add_row(key, _fmt(ref[key]), _fmt(mod[key]))
+    t.add_row("steps/s", _fmt(run["reference"]["steps_per_s"]), _fmt(run["model_run"]["steps_per_s"]))
+    console.print(t)
+    console.print(f"mse20 {_fmt(report['mse20'])}   chamfer_mean {_fmt(report['chamfer_mean'])}   "
+                  f"front_deviation {_fmt(report['front_deviation'])}   over {report['n_frames_compared']} frames",
+                  highlight=False)
+    for label, r in (("WCSPH", run["reference"]), (run["solver"], run["model_run"])):
+        if r["status"] != "ok":
+            console.print(f"[yellow]{label} stopped:[/yellow] {r['status']}", highlight=False)
+    for note in run["notes"]:
+        console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
+    console.print(f"wrote {out}/: " + ", ".join(Path(p).relative_to(out).as_posix() for p in run["files"]),
+                  highlight=False)
+
+
+def print_bench(console: Console, r: dict) -> None:
+    """Table 6.1 layout: WCSPH and model operations side by side with the thesis's numbers."""
+    th = r["thesis"]
+    t = Table("WCSPH", "ms", "thesis", "", "model" if r["solver"] == "neural" else r["solver"], "ms", "thesis",
+              title=f"{r['scene']}: {r['n_fluid']} fluid particles, grid {r['grid'][0]}x{r['grid'][1]}, "
+                    f"{r['threads']} thread(s), ms per step")
+    wc = [(k, v) for k, v in r["wcsph"].items() if k != "overall"]
+    nn = [(k, v) for k, v in r["neural"].items() if k != "overall"]
+    for k in range(max(len(wc), len(nn))):
+        left = (wc[k][0], f"{wc[k][1]:.4f}", _fmt(th["wcsph"].get(wc[k][0]))) if k < len(wc) else ("", "", "")
+        right = (nn[k][0], f"{nn[k][1]:.4f}", _fmt(th["neural"].get(nn[k][0]))) if k < len(nn) else ("", "", "")
+        t.add_row(*left, "", *right)
+    t.add_row("overall", f"{r['wcsph']['overall']:.4f}", _fmt(th["wcsph"]["overall"]), "",
+              "overall", f"{r['neural']['overall']:.4f}", _fmt(th["neural"]["overall"]), style="bold")
+    sw, sn = r["shared"]["wcsph"], r["shared"]["neural"]
+    t.add_row("viscosity (shared)", f"{sw['viscosity']:.4f}", "", "", "viscosity (shared)",
+              f"{sn['viscosity']:.4f}", "")
+    t.add_row("", "", "", "", "  + its neighbour search", f"{sn['neighbours_for_viscosity']:.4f}", "")
+    console.print(t)
+    ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
+    active = "" if r["active_cells_mean"] is None else f", {r['active_cells_mean']:.0f} active cells per step"
+    console.print(f"pressure-force part {r['solver']} / WCSPH = [bold]{ratio}[/bold] (thesis {th['ratio']:.2f}x); "
+                  f"backend {r['backend']}{active}; {r['steps']['wcsph']} / {r['steps']['neural']} steps timed",
+                  highlight=False)
+    for name, status in r["status"].items():
+        if status != "ok":
+            console.print(f"[yellow]{name} stopped early:[/yellow] {status}", highlight=False)
+
+
+def bench_command(
+    scene: Annotated[str, typer.Argument(help="Bundled scene name or scene TOML.")],
+    model: Annotated[Optional[str], typer.Option("--model", help=MODEL_HELP)] = None,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps timed per solver.")] = 200,
+    warmup: Annotated[int, typer.Option("--warmup", min=0, help="Untimed steps first (compilation).")] = 20,
+    set_: Annotated[list[str], typer.Option("--set", help="Override a scene key.")] = [],
+    threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="Numba threads (default: auto).")] = None,
+    backend: Annotated[str, typer.Option("--backend", help="MLP forward pass: numba | torch.")] = "numba",
+    json_path: Annotated[Optional[Path], typer.Option("--json", help="Also write the result as JSON.")] = None,
+) -> None:
+    """Per-operation timings of WCSPH and the neural pressure force (thesis Table 6.1)."""
+    from nnsph.neural.evaluate import bench, write_bench_json
+    from nnsph.neural.mlp import BACKENDS
+    from nnsph.nn.modelfile import ModelFileError, ModelSpecError
+
+    console = Console(soft_wrap=True)
+    if backend not in BACKENDS:
+        raise typer.BadParameter(f"expected one of {', '.join(BACKENDS)}, got {backend!r}", param_hint="--backend")
+    sc = _load_scene(console, scene, set_)
+    try:
+        result = bench(sc, model, steps=steps, warmup=warmup, threads=threads, backend=backend)
+    except (ModelFileError, ModelSpecError) as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(2) from None
+    print_bench(console, result)
+    if json_path is not None:
+        console.print(f"wrote {write_bench_json(json_path, result)}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``evaluate`` and ``bench`` commands to ``app``."""
+    app.command("evaluate")(evaluate_command)
+    app.command("bench")(bench_command)

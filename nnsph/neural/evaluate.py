@@ -1,0 +1,209 @@
+"""Evaluation and benchmark orchestration for the neural solver (thesis chapter 5, 6.2, Table 6.1).
+
+`evaluate`: WCSPH and the neural model from the same initial state -> both trajectories,
+metrics.json (`nnsph.eval.metrics.evaluate_pair`, its names kept, plus a "run" section),
+per-frame plots, a side-by-side video and a strip pair.
+
+`bench`: per-operation timings of both solvers in one process, as in Table 6.1. WCSPH runs
+with the pressure force and the viscosity in separate passes so that "pressure forces" holds
+only the pressure part; its neighbour search (shared step, timer "neighbours") is its
+"neighbour data". The neural pressure force needs no neighbour data; the step still searches
+neighbours for the viscosity, reported with it under "viscosity (shared)".
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from nnsph.scene.config import Scene
+from nnsph.sph.solver import SimulationError, SPHParams, Timers, WCSPHPressure, make_simulation
+
+# Thesis Table 6.1 (ms per step, dam break of 5.2, Python process time).
+THESIS_WCSPH = {"density": 0.5047, "pressure": 0.8880, "pressure_forces": 0.8666, "neighbour_data": 1.4749,
+                "overall": 3.7342}
+THESIS_NEURAL = {"density_grid": 0.5588, "pseudo_pressure_grid": 1.0118, "feature_vector": 0.3719,
+                 "prediction": 12.7080, "interpolation": 0.2128, "overall": 14.8633}
+THESIS_RATIO = THESIS_NEURAL["overall"] / THESIS_WCSPH["overall"]  # 3.98
+# Table rows: (label, timer section); timer sections of the shared step are listed apart.
+WCSPH_OPS = (("density", "density"), ("pressure", "pressure"), ("pressure_forces", "pressure_forces"),
+             ("neighbour_data", "neighbours"))
+NEURAL_OPS = (("density_grid", "density_grid"), ("pseudo_pressure_grid", "pseudo_pressure_grid"),
+              ("feature_vector", "feature_vector"), ("prediction", "prediction"),
+              ("interpolation", "interpolation"))
+ORACLE_OPS = WCSPH_OPS[:3] + (("forces_to_grid", "forces_to_grid"), ("interpolation", "interpolation"))
+STRIP_EVERY = 40  # thesis Figures 5.3-5.5: every 40th frame
+STRIP_PANELS = 8
+
+
+def _atomic_json(path: Path, data: dict) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+    return path
+
+
+# ---------------------------------------------------------------- evaluate
+
+
+def plot_series(report: dict, out_dir: Path, labels=("WCSPH", "neural")) -> list[Path]:
+    """kinetic_energy.png, front_position.png, density_error.png: both runs per frame vs time."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    runs = [report["series"]["reference"], report["series"]["model"]]
+    panels = (("kinetic_energy", "kinetic energy [mass length$^2$/s$^2$]", ("kinetic_energy",)),
+              ("front_position", "front position [length]", ("front_position",)),
+              ("density_error", "compression max(rho/rho0 - 1, 0)", ("density_error_mean", "density_error_max")))
+    paths = []
+    for name, ylabel, keys in panels:
+        fig = Figure(figsize=(6.0, 3.6), dpi=100)
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        for series, label, color in zip(runs, labels, ("C0", "C3")):
+            t = np.asarray(series["times"], dtype=float)
+            for key, style in zip(keys, ("-", "--")):
+                y = np.asarray([np.nan if v is None else v for v in series[key]], dtype=float)
+                suffix = "" if len(keys) == 1 else f" ({key.rsplit('_', 1)[1]})"
+                ax.plot(t, y, style, color=color, label=label + suffix)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(ylabel)
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        path = out_dir / f"{name}.png"
+        tmp = path.with_name(path.stem + ".tmp.png")
+        fig.savefig(tmp)
+        os.replace(tmp, path)
+        paths.append(path)
+    return paths
+
+
+def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None = None, threads: int | None = None,
+             progress: bool = True, video: bool = True, backend: str = "numba") -> dict:
+    """Run WCSPH and the neural model (`model`: folder, "oracle", or None for the bundled one)
+    from the scene's initial state and write into out_dir:
+
+    wcsph/ and neural/ (scene.toml + trajectory.h5), metrics.json, kinetic_energy.png,
+    front_position.png, density_error.png, strip_pair.png and (video) side_by_side.mp4.
+    Returns the metrics report (as written) with "run": solver names, statuses, steps/s,
+    fluid count, model path, notes and the files written.
+    """
+    from nnsph.eval.metrics import evaluate_pair
+    from nnsph.neural.pressure import neural_pressure_model
+    from nnsph.render import render_side_by_side, render_strip_pair
+    from nnsph.run import simulate, write_run
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pressure_model = neural_pressure_model(scene, model, backend)  # fail on a bad model before any run
+    ref = simulate(scene, WCSPHPressure(), frames=frames, progress=progress, solver_name="wcsph", threads=threads)
+    files = [write_run(out / "wcsph", scene, ref)]
+    res = simulate(scene, pressure_model, frames=frames, progress=progress, threads=threads)
+    files.append(write_run(out / "neural", scene, res))
+    P = SPHParams.from_scene(scene)
+    report = evaluate_pair(ref.trajectory, res.trajectory, P.rho0, P.h, P.m, solid=scene.solid_mask(),
+                           cell_size=scene.dx)
+    files += plot_series(report, out)
+    n = ref.trajectory.n_frames
+    every = STRIP_EVERY if n > STRIP_EVERY * (STRIP_PANELS - 1) else max(1, math.ceil((n - 1) / (STRIP_PANELS - 1)))
+    files.append(render_strip_pair(ref.trajectory, res.trajectory, out / "strip_pair.png", every=every,
+                                   max_panels=STRIP_PANELS, labels=("WCSPH", pressure_model.name)))
+    if video:
+        files.append(render_side_by_side(ref.trajectory, res.trajectory, out / "side_by_side.mp4",
+                                         labels=("WCSPH", pressure_model.name), fps=scene.time.fps,
+                                         progress=progress))
+    files.append(out / "metrics.json")
+    report["run"] = {
+        "scene": scene.name,
+        "model": "oracle" if pressure_model.name == "oracle" else str(pressure_model.model.path),
+        "solver": pressure_model.name,
+        "n_fluid": int(ref.trajectory.fluid.sum()),
+        "notes": list(getattr(pressure_model, "notes", [])),
+        "reference": {"status": ref.status, "steps": ref.steps, "steps_per_s": ref.steps_per_s,
+                      "n_clipped": ref.n_clipped},
+        "model_run": {"status": res.status, "steps": res.steps, "steps_per_s": res.steps_per_s,
+                      "n_clipped": res.n_clipped},
+        "files": [str(p) for p in files],
+    }
+    _atomic_json(out / "metrics.json", report)
+    return report
+
+
+# ---------------------------------------------------------------- bench
+
+
+def _timed_run(scene: Scene, pressure_model, steps: int, warmup: int) -> tuple[dict, int, str]:
+    """(per-step ms by timer section, steps timed, status) of `steps` steps after `warmup`."""
+    timers = Timers(enabled=True)
+    sim = make_simulation(scene, pressure_model, timers=timers)
+    status = "ok"
+    try:
+        for _ in range(warmup):  # compiles, and lets the column start moving
+            sim.step()
+        timers.total.clear()
+        timers.steps = 0
+        for _ in range(steps):
+            sim.step()
+    except SimulationError as err:
+        status = str(err)
+    return timers.per_step_ms(), timers.steps, status
+
+
+def bench(scene: Scene, model=None, steps: int = 200, warmup: int = 20, threads: int | None = None,
+          backend: str = "numba") -> dict:
+    """Table 6.1 for `scene`: ms per step of every pressure-force operation of WCSPH and of the
+    neural model (`model` as in `evaluate`), both run here from the same initial state.
+
+    Returns {"scene", "n_fluid", "grid", "threads", "backend", "steps", "active_cells_mean",
+    "wcsph": {op: ms, "overall"}, "neural": {op: ms, "overall"}, "shared": {"wcsph": {...},
+    "neural": {...}}, "ratio" (neural / WCSPH overall), "thesis": {...}, "status": {...}}.
+    Torch runs on one thread (its spinning pool would otherwise compete with Numba's).
+    """
+    import torch
+
+    from nnsph.neural.pressure import neural_pressure_model
+    from nnsph.run import set_threads
+    from nnsph.sph.solver import initial_fluid
+
+    n_fluid = len(initial_fluid(scene)[0])
+    n_threads = set_threads(threads, n_fluid)
+    torch_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        pressure_model = neural_pressure_model(scene, model, backend)
+        wc_ms, wc_steps, wc_status = _timed_run(scene, WCSPHPressure(fuse=False), steps, warmup)
+        nn_ms, nn_steps, nn_status = _timed_run(scene, pressure_model, steps, warmup)
+    finally:
+        torch.set_num_threads(torch_threads)
+    wcsph = {label: wc_ms.get(sec, 0.0) for label, sec in WCSPH_OPS}
+    wcsph["overall"] = sum(wcsph.values())
+    ops = ORACLE_OPS if pressure_model.name == "oracle" else NEURAL_OPS
+    neural = {label: nn_ms.get(sec, 0.0) for label, sec in ops}
+    neural["overall"] = sum(neural.values())
+    calls = getattr(pressure_model, "calls", 0)
+    return {
+        "scene": scene.name, "n_fluid": n_fluid, "grid": list(scene.shape), "threads": n_threads,
+        "backend": backend if pressure_model.name == "neural" else None, "solver": pressure_model.name,
+        "steps": {"wcsph": wc_steps, "neural": nn_steps}, "warmup": warmup,
+        "active_cells_mean": pressure_model.active_total / calls if calls else None,
+        "wcsph": wcsph, "neural": neural,
+        "shared": {"wcsph": {"viscosity": wc_ms.get("viscosity", 0.0), "integration": wc_ms.get("integration", 0.0)},
+                   "neural": {"viscosity": nn_ms.get("viscosity", 0.0),
+                              "neighbours_for_viscosity": nn_ms.get("neighbours", 0.0),
+                              "integration": nn_ms.get("integration", 0.0)}},
+        "ratio": neural["overall"] / wcsph["overall"] if wcsph["overall"] > 0 else None,
+        "thesis": {"wcsph": THESIS_WCSPH, "neural": THESIS_NEURAL, "ratio": THESIS_RATIO},
+        "status": {"wcsph": wc_status, "neural": nn_status},
+    }
+
+
+def write_bench_json(path, result: dict) -> Path:
+    """Write a `bench` result (or a list of them) atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return _atomic_json(path, result)

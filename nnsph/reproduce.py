@@ -1,0 +1,424 @@
+"""`nnsph reproduce`: thesis chapter 5 end to end -> DIR/report.md (+ report.html).
+
+Stages, each skipped when its outputs exist and its recorded config matches:
+  datasets/model{1,2,3}   `nnsph generate thesis_model{1,2,3}`
+  models/model{1,2,3}     `nnsph train` (300 epochs at full scale)
+  eval/model{k}/{scene}   `nnsph evaluate` on falling_fluid, resting_fluid, dam_break
+  bench.json              `nnsph bench dam_break` for every model (thesis Table 6.1)
+  report.md, report.html  tables, cost curves, histograms, frame strips, discussion
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+
+MODELS = ("model1", "model2", "model3")
+SCENES = ("falling_fluid", "resting_fluid", "dam_break")
+STRIP_EVERY = {"falling_fluid": 20, "resting_fluid": 40, "dam_break": 40}  # thesis Figures 5.3-5.16
+THESIS_TRAINING = {"model1": (941_260, 29.803), "model2": (4_123_891, 98.169), "model3": (4_273_956, 118.759)}
+METRIC_KEYS = ("density_error_mean", "density_error_max", "rest_speed", "front_deviation", "ejected_fraction",
+               "mse20", "chamfer_mean", "in_solids", "escaped")
+
+
+@dataclass(frozen=True)
+class Scale:
+    name: str
+    data_frames: int | None     # None: the scenes' own 300 frames
+    epochs: int
+    eval_frames: int | None
+    bench_steps: int
+    video: bool
+
+
+SCALES = {
+    "full": Scale("full", None, 300, None, 300, True),
+    "quick": Scale("quick", 24, 4, 60, 50, False),
+}
+
+
+def _hash(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _done(stage_dir: Path, key: dict) -> bool:
+    f = stage_dir / "stage.json"
+    return f.exists() and json.loads(f.read_text()).get("key") == _hash(key)
+
+
+def _mark(stage_dir: Path, key: dict, extra: dict | None = None) -> None:
+    stage_dir.mkdir(parents=True, exist_ok=True)
+    tmp = stage_dir / "stage.json.tmp"
+    tmp.write_text(json.dumps({"key": _hash(key), "config": key, **(extra or {})}, indent=1, default=str))
+    os.replace(tmp, stage_dir / "stage.json")
+
+
+def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: int | None = None,
+              console: Console | None = None) -> Path:
+    """Run every stage (skipping finished ones) and write out/report.md; returns its path."""
+    from nnsph.data.generate import generate, load_config
+    from nnsph.neural.evaluate import bench, write_bench_json
+    from nnsph.nn.train import TrainConfig
+    from nnsph.scene.config import load_scene
+
+    console = console or Console()
+    sc = SCALES[scale]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    train_jobs, eval_jobs = [], []
+    for k, m in enumerate(MODELS, 1):
+        ddir = out / "datasets" / m
+        cfg, _ = load_config(f"thesis_model{k}")
+        key = {"config": cfg.model_dump(mode="json"), "frames": sc.data_frames}
+        if not _done(ddir, key):
+            console.rule(f"dataset {m}")
+            generate(cfg, ddir, workers=workers, resume=resume or ddir.exists(), frames=sc.data_frames)
+            _mark(ddir, key)
+        mdir = out / "models" / m
+        tcfg = TrainConfig(epochs=sc.epochs)
+        mkey = {"dataset": key, "train": tcfg.to_json()}
+        if not _done(mdir, mkey):
+            train_jobs.append((str(ddir), str(mdir), tcfg, mkey))
+        for scene_name in SCENES:
+            edir = out / "eval" / m / scene_name
+            ekey = {"model": mkey, "scene": scene_name, "frames": sc.eval_frames, "video": sc.video}
+            if not _done(edir, ekey):
+                eval_jobs.append((scene_name, str(mdir), str(edir), sc.eval_frames, sc.video, ekey))
+    # the three trainings, then the nine evaluations, are independent: run them side by side
+    if train_jobs:
+        console.rule(f"training {len(train_jobs)} model(s)")
+    for job, res in _parallel(_train_job, train_jobs, workers, console):
+        console.print(f"trained {job[1]}: {res['n_train']:,} samples, {res['seconds'] / 60:.1f} min, "
+                      f"test cost {res['test_cost']:.3e}")
+    if eval_jobs:
+        console.rule(f"evaluating {len(eval_jobs)} model/scene pair(s)")
+    for job, res in _parallel(_eval_job, eval_jobs, workers, console):
+        console.print(f"evaluated {job[2]}: front deviation {_fmt(res['front_deviation'])}, "
+                      f"mean compression {_fmt(res['model']['density_error_mean'])}")
+    bench_path = out / "bench.json"
+    bkey = {"models": [json.loads((out / "models" / m / "stage.json").read_text())["key"] for m in MODELS],
+            "steps": sc.bench_steps}
+    if not (bench_path.exists() and json.loads(bench_path.read_text()).get("key") == _hash(bkey)):
+        console.rule("bench (thesis Table 6.1)")
+        rows = {m: bench(load_scene("dam_break"), out / "models" / m, steps=sc.bench_steps) for m in MODELS}
+        write_bench_json(bench_path, {"key": _hash(bkey), "rows": rows})
+    report = write_report(out, sc)
+    console.print(f"reproduction ({scale}) done in {time.perf_counter() - t_start:.0f} s: {report}")
+    return report
+
+
+def _train_job(ddir: str, mdir: str, tcfg, key: dict) -> dict:
+    from nnsph.nn.train import train
+
+    res = train(ddir, mdir, tcfg, resume=True, show_progress=False)
+    info = {"seconds": res.seconds, "samples_per_s": res.samples_per_s, "n_train": res.n_train,
+            "n_test": res.n_test, "test_cost": res.test_cost}
+    _mark(Path(mdir), key, info)
+    return info
+
+
+def _eval_job(scene_name: str, mdir: str, edir: str, frames, video: bool, key: dict) -> dict:
+    from nnsph.neural.evaluate import evaluate
+    from nnsph.scene.config import load_scene
+
+    e = Path(edir)
+    if e.exists():
+        shutil.rmtree(e)
+    report = evaluate(load_scene(scene_name), Path(mdir), e, frames=frames, video=video, progress=False, threads=1)
+    _strip(e, scene_name)
+    _mark(e, key)
+    return report
+
+
+def _parallel(fn, jobs: list[tuple], workers: int | None, console: Console):
+    """Yield (job, result) as `fn(*job)` finishes: a local Dask cluster of single-threaded
+    processes (in-process when workers == 0 or there is one job)."""
+    if not jobs:
+        return
+    if workers == 0 or len(jobs) == 1:
+        for job in jobs:
+            yield job, fn(*job)
+        return
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    n = min(len(jobs), workers or os.cpu_count() or 1)
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=40) as cluster, Client(cluster) as client:
+        futures = {client.submit(fn, *job, pure=False): job for job in jobs}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+
+
+def _strip(edir: Path, scene_name: str) -> Path:
+    """Frame strip WCSPH above, model below, at the thesis's frame spacing."""
+    from nnsph.io.trajectory import read_trajectory
+    from nnsph.render import render_strip_pair
+
+    a = read_trajectory(edir / "wcsph" / "trajectory.h5")
+    b = read_trajectory(edir / "neural" / "trajectory.h5")
+    every = STRIP_EVERY[scene_name]
+    if a.n_frames <= every * 2:
+        every = max(1, (a.n_frames - 1) // 7)
+    return render_strip_pair(a, b, edir / "strip.png", every=every, max_panels=8, labels=("WCSPH", "model"))
+
+
+# ------------------------------------------------------------------------- report
+
+
+def _load_metrics(out: Path) -> dict:
+    res = {}
+    for m in MODELS:
+        for s in SCENES:
+            f = out / "eval" / m / s / "metrics.json"
+            if f.exists():
+                res[(m, s)] = json.loads(f.read_text())
+    return res
+
+
+def _fmt(v, digits=3) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if abs(v) >= 1000 or (abs(v) < 1e-3 and v != 0):
+        return f"{v:.2e}"
+    return f"{v:.{digits}g}"
+
+
+def scalar(report: dict, side: str, key: str):
+    """A metric of the reference ("reference") or model ("model") run, or a pair metric."""
+    if key in report.get(side, {}):
+        return report[side][key]
+    return report.get(key)
+
+
+def wall_climb(edir: Path, side_cells: float = 3.0, seconds: float = 1.0) -> tuple[float, float]:
+    """Mean upward speed of fluid within `side_cells` of a side wall over the first `seconds`
+    (WCSPH, model): the thesis's 'particles resting against the right wall fly up' (Fig. 5.3)."""
+    from nnsph.io.trajectory import read_trajectory
+
+    out = []
+    for run in ("wcsph", "neural"):
+        tr = read_trajectory(edir / run / "trajectory.h5")
+        fl = tr.fluid
+        nx = tr.attrs.get("domain_cells", [64, 64])[0]
+        w = tr.attrs.get("wall", 1)
+        dx = tr.attrs.get("cell_size", 1.0)
+        sel = tr.times <= seconds
+        x = tr.positions[sel][:, fl, 0] / dx
+        vy = tr.velocities[sel][:, fl, 1] / dx
+        near = (x < w + side_cells) | (x > nx - w - side_cells)
+        out.append(float(np.where(near, vy, 0.0).sum() / max(near.sum(), 1)))
+    return out[0], out[1]
+
+
+def write_report(out: Path, sc: Scale) -> Path:
+    metrics = _load_metrics(out)
+    bench = json.loads((out / "bench.json").read_text())["rows"] if (out / "bench.json").exists() else {}
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    _figures(out, fig_dir)
+    L = [f"# Reproduction of Brand (2017), chapter 5 — scale `{sc.name}`", ""]
+    L += [f"Produced by `nnsph reproduce --scale {sc.name} --out {out}` (nnsph {_version()}).",
+          "Every number below is read from the stage outputs in this folder; the discussion is generated from them.", ""]
+    # datasets and training
+    L += ["## Datasets and training", "",
+          "| model | dataset | samples (ours) | samples (thesis) | train / test samples | epochs | training time (ours) | thesis | ours samples/s |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for m in MODELS:
+        meta = _json(out / "datasets" / m / "metadata.json")
+        st = _json(out / "models" / m / "stage.json")
+        ns, tmin = THESIS_TRAINING[m]
+        if meta and st:
+            L.append(f"| {m} | {meta.get('name')} ({meta.get('pressure_source')}) | {meta['counts']['samples']:,} | {ns:,} | "
+                     f"{st.get('n_train', 0):,} / {st.get('n_test', 0):,} | {st['config']['train']['epochs']} | "
+                     f"{st.get('seconds', 0) / 60:.2f} min | {tmin:.1f} min (300 epochs) | {st.get('samples_per_s', 0):,.0f} |")
+    L += ["", "Thesis rate: 941k x 300 / 29.8 min = 158k samples/s (model 1); 210k (model 2); 180k (model 3).", ""]
+    L += ["### Cost curves (thesis Figures 5.2, 5.7, 5.13)", ""]
+    for m in MODELS:
+        if (out / "models" / m / "cost.png").exists():
+            L.append(f"![{m} cost](models/{m}/cost.png)")
+    L += ["", "### Pressure histograms (thesis Figure 5.12)", "", "![histograms](figures/pressure_hist.png)", ""]
+    # metrics table
+    L += ["## Test scenes: metrics (nnsph evaluate)", "",
+          "density_error_* = max(rho/rho0 - 1, 0) of the run's own particles (SPH summation), mean/max over fluid, averaged over frames; "
+          "rest_speed = mean speed over the second half [cells/s]; front_deviation = max relative front difference to WCSPH; "
+          "ejected_fraction = share above the initial top after impact; mse20 = position MSE over the first 20 frames [cells^2]; "
+          "chamfer = mean Chamfer distance [cells]; in_solids / escaped = particle counts.", "",
+          "| scene | run | " + " | ".join(METRIC_KEYS) + " |", "|---|---|" + "---|" * len(METRIC_KEYS)]
+    for s in SCENES:
+        ref = next((metrics[(m, s)] for m in MODELS if (m, s) in metrics), None)
+        if ref is None:
+            continue
+        L.append(f"| {s} | WCSPH | " + " | ".join(_fmt(scalar(ref, "reference", k)) if k not in ("front_deviation", "mse20", "chamfer_mean") else "0"
+                                                 for k in METRIC_KEYS) + " |")
+        for m in MODELS:
+            if (m, s) in metrics:
+                r = metrics[(m, s)]
+                L.append(f"| {s} | {m} | " + " | ".join(_fmt(scalar(r, "model", k)) for k in METRIC_KEYS) + " |")
+    L.append("")
+    # bars
+    L += _quality_bars(metrics)
+    # strips
+    L += ["## Frame strips (WCSPH above, model below; thesis Figures 5.3-5.5, 5.8-5.10, 5.14-5.16)", ""]
+    for m in MODELS:
+        for s in SCENES:
+            if (out / "eval" / m / s / "strip.png").exists():
+                L += [f"**{m}, {s}**", "", f"![{m} {s}](eval/{m}/{s}/strip.png)", ""]
+    # timing
+    L += _timing_table(bench)
+    L += _discussion(out, metrics)
+    text = "\n".join(L) + "\n"
+    md = out / "report.md"
+    tmp = out / "report.md.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, md)
+    _html(out, text)
+    return md
+
+
+def _version() -> str:
+    import nnsph
+
+    return nnsph.__version__
+
+
+def _json(p: Path):
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def _figures(out: Path, fig_dir: Path) -> None:
+    from nnsph.data.plots import plot_pressure_histograms
+
+    d2, d3 = out / "datasets" / "model2", out / "datasets" / "model3"
+    if (d2 / "metadata.json").exists() and (d3 / "metadata.json").exists():
+        plot_pressure_histograms({"pseudo pressure (model 2)": d2, "actual pressure (model 3)": d3},
+                                 fig_dir / "pressure_hist.png")
+
+
+def _quality_bars(metrics: dict) -> list[str]:
+    """The bundled-model quality bars of issue 6, checked for every model."""
+    L = ["## Quality bars (bundled-model criteria)", "",
+         "| model | in_solids = escaped = 0 | resting rest_speed < 1% of dam-break peak mean speed | dam front_deviation <= 10% | falling ejected <= WCSPH + 2 pts | mean density error <= 2x WCSPH (all scenes) |",
+         "|---|---|---|---|---|---|"]
+    for m in MODELS:
+        if not all((m, s) in metrics for s in SCENES):
+            continue
+        rows = {s: metrics[(m, s)] for s in SCENES}
+        solids = all(scalar(r, "model", "in_solids") == 0 and scalar(r, "model", "escaped") == 0 for r in rows.values())
+        peak = scalar(rows["dam_break"], "reference", "peak_mean_speed")
+        rs = scalar(rows["resting_fluid"], "model", "rest_speed")
+        rest_ok = f"{'yes' if peak and rs < 0.01 * peak else 'NO'} ({_fmt(rs)} vs {_fmt(0.01 * peak) if peak else '-'})"
+        fd = scalar(rows["dam_break"], "model", "front_deviation")
+        ej, ej_ref = scalar(rows["falling_fluid"], "model", "ejected_fraction"), scalar(rows["falling_fluid"], "reference", "ejected_fraction")
+        dens = [scalar(r, "model", "density_error_mean") / max(scalar(r, "reference", "density_error_mean"), 1e-12) for r in rows.values()]
+        L.append(f"| {m} | {'yes' if solids else 'NO'} | {rest_ok} | {'yes' if fd <= 0.10 else 'NO'} ({_fmt(fd)}) | "
+                 f"{'yes' if ej <= ej_ref + 0.02 else 'NO'} ({_fmt(ej)} vs {_fmt(ej_ref)}) | "
+                 f"{'yes' if max(dens) <= 2 else 'NO'} (worst {_fmt(max(dens))}x) |")
+    return L + [""]
+
+
+def _timing_table(bench: dict) -> list[str]:
+    if not bench:
+        return []
+    from nnsph.neural.evaluate import THESIS_NEURAL, THESIS_WCSPH
+
+    L = ["## Per-operation timing, dam break (thesis Table 6.1), ms per step", "",
+         "| operation | thesis | " + " | ".join(f"ours ({m})" for m in bench) + " |", "|---|---|" + "---|" * len(bench)]
+    first = next(iter(bench.values()))
+    for op in first["wcsph"]:
+        L.append(f"| WCSPH {op} | {_fmt(THESIS_WCSPH.get(op))} | " + " | ".join(_fmt(b['wcsph'][op]) for b in bench.values()) + " |")
+    for op in first["neural"]:
+        L.append(f"| model {op} | {_fmt(THESIS_NEURAL.get(op))} | " + " | ".join(_fmt(b['neural'].get(op)) for b in bench.values()) + " |")
+    L.append("| ratio model / WCSPH | 3.98 | " + " | ".join(_fmt(b["ratio"]) for b in bench.values()) + " |")
+    L += ["", f"{first['n_fluid']} fluid particles, {first['threads']} thread(s); viscosity (shared by both, not a pressure-force "
+          "operation) is reported in bench.json.", ""]
+    return L
+
+
+def _discussion(out: Path, metrics: dict) -> list[str]:
+    """Where the thesis's qualitative findings hold, decided by the numbers above."""
+    L = ["## Discussion (generated from the numbers)", ""]
+    if not all((m, s) in metrics for m in MODELS for s in SCENES):
+        return L + ["Not every model/scene pair was evaluated; no discussion.", ""]
+
+    def mv(m, s, k):
+        return scalar(metrics[(m, s)], "model", k)
+
+    climb = {m: wall_climb(out / "eval" / m / "dam_break") for m in MODELS}
+    w, m1 = climb["model1"]
+    L.append(f"- **Upward forces near side walls (model 1, thesis 5.1):** mean upward speed of fluid within 3 cells of a side "
+             f"wall in the first second of the dam break: WCSPH {w:.3g}, model 1 {m1:.3g}, model 2 {climb['model2'][1]:.3g} cells/s. "
+             + ("The thesis's finding holds: model 1 pushes wall-side fluid upward more than WCSPH and model 2."
+                if m1 > max(w, climb['model2'][1]) else "The thesis's finding does not hold here: model 1 does not lift wall-side fluid more than the others."))
+    better = [s for s in SCENES if mv("model2", s, "density_error_mean") < mv("model1", s, "density_error_mean")]
+    L.append(f"- **Rotations and gravity multipliers (model 2, thesis 5.2):** model 2 has a lower mean density error than "
+             f"model 1 on {len(better)} of 3 scenes ({', '.join(better) or 'none'}); dam-break front deviation "
+             f"{_fmt(mv('model1', 'dam_break', 'front_deviation'))} (model 1) vs {_fmt(mv('model2', 'dam_break', 'front_deviation'))} (model 2). "
+             + ("The thesis's improvement holds." if len(better) >= 2 else "The thesis's improvement does not hold on these metrics."))
+    r2, r3 = mv("model2", "resting_fluid", "rest_speed"), mv("model3", "resting_fluid", "rest_speed")
+    worse = [s for s in ("falling_fluid", "dam_break") if mv("model3", s, "density_error_mean") > mv("model2", s, "density_error_mean")]
+    L.append(f"- **Actual pressure (model 3, thesis 5.3):** resting-fluid rest speed {_fmt(r3)} (model 3) vs {_fmt(r2)} (model 2); "
+             f"model 3 is worse than model 2 on the density error of {', '.join(worse) or 'neither'} of falling fluid / dam break. "
+             + ("Mixed results, as in the thesis: calmer at rest, worse in motion." if r3 < r2 and worse
+                else "The thesis's mixed result is not reproduced in this form."))
+    return L + [""]
+
+
+def _html(out: Path, md_text: str) -> Path:
+    """A self-contained HTML copy of the report, images inlined (no Markdown dependency)."""
+    import html
+
+    body = []
+    in_table = False
+    for line in md_text.splitlines():
+        img = re.fullmatch(r"!\[(.*)\]\((.*)\)", line.strip())
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if all(set(c) <= {"-"} for c in cells):
+                continue
+            if not in_table:
+                body.append("<table>")
+                in_table = True
+            body.append("<tr>" + "".join(f"<td>{_inline(html.escape(c))}</td>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            body.append("</table>")
+            in_table = False
+        if img:
+            p = out / img.group(2)
+            if p.exists():
+                data = base64.b64encode(p.read_bytes()).decode()
+                body.append(f'<p><img alt="{html.escape(img.group(1))}" src="data:image/png;base64,{data}" style="max-width:100%"></p>')
+        elif line.startswith("#"):
+            n = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{n}>{html.escape(line[n:].strip())}</h{n}>")
+        elif line.strip():
+            body.append(f"<p>{_inline(html.escape(line))}</p>")
+    if in_table:
+        body.append("</table>")
+    page = ("<!doctype html><meta charset='utf-8'><title>nnsph reproduction</title>"
+            "<style>body{font-family:sans-serif;max-width:1200px;margin:auto}td{border:1px solid #ccc;padding:2px 6px}"
+            "table{border-collapse:collapse}</style>" + "\n".join(body))
+    path = out / "report.html"
+    tmp = out / "report.html.tmp"
+    tmp.write_text(page)
+    os.replace(tmp, path)
+    return path
+
+
+def _inline(s: str) -> str:
+    s = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", s)
+    return re.sub(r"`(.+?)`", r"<code>\1</code>", s)

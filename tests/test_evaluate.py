@@ -1,0 +1,91 @@
+"""`nnsph evaluate` and `nnsph bench`: files, metric keys, the timing table, CLI errors."""
+
+import json
+
+import numpy as np
+import pytest
+from test_neural import build_tiny_model, tiny_scene
+from typer.testing import CliRunner
+
+from nnsph.cli.main import app
+from nnsph.io.trajectory import read_trajectory
+from nnsph.neural.evaluate import NEURAL_OPS, WCSPH_OPS, bench, evaluate
+from nnsph.scene.config import scene_to_toml
+
+runner = CliRunner()
+RUN_KEYS = {"n_frames", "status", "density_error_mean", "density_error_max", "rest_speed", "ejected_fraction",
+            "impact_frame", "in_solids", "escaped"}
+SERIES_KEYS = {"times", "density_error_mean", "density_error_max", "kinetic_energy", "front_position", "in_solids",
+               "escaped"}
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    return build_tiny_model(tmp_path_factory.mktemp("tiny"), frames=15, epochs=8)
+
+
+@pytest.fixture(scope="module")
+def scene_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("scene") / "tiny.toml"
+    path.write_text(scene_to_toml(tiny_scene()))
+    return path
+
+
+def test_evaluate_writes_metrics_plots_video_and_runs(model_dir, tmp_path):
+    report = evaluate(tiny_scene(), model_dir, tmp_path, frames=4, progress=False)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m == json.loads(json.dumps(report))
+    assert RUN_KEYS <= set(m["reference"]) and RUN_KEYS <= set(m["model"])
+    for key in ("mse20", "chamfer_mean", "front_deviation", "n_frames_compared", "direction"):
+        assert key in m
+    assert SERIES_KEYS <= set(m["series"]["reference"]) and SERIES_KEYS <= set(m["series"]["model"])
+    assert m["n_frames_compared"] == 4 and m["model"]["n_frames"] == 4
+    assert m["reference"]["in_solids"] == 0 and m["model"]["in_solids"] == 0
+    assert m["mse20"] is not None and m["mse20"] >= 0
+    assert m["run"]["solver"] == "neural" and m["run"]["model_run"]["status"] == "ok"
+    for name in ("kinetic_energy.png", "front_position.png", "density_error.png", "strip_pair.png",
+                 "side_by_side.mp4"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    ref = read_trajectory(tmp_path / "wcsph" / "trajectory.h5")
+    mod = read_trajectory(tmp_path / "neural" / "trajectory.h5")
+    assert ref.attrs["solver"] == "wcsph" and mod.attrs["solver"] == "neural"
+    assert np.array_equal(ref.positions[0], mod.positions[0])  # same initial state
+    assert not np.array_equal(ref.positions[-1], mod.positions[-1])
+
+
+def test_evaluate_cli_with_the_oracle(scene_file, tmp_path):
+    r = runner.invoke(app, ["evaluate", str(scene_file), "--model", "oracle", "--out", str(tmp_path),
+                            "--frames", "3", "--quiet", "--no-video"])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["run"]["solver"] == "oracle" and "mse20" in r.output
+    assert not (tmp_path / "side_by_side.mp4").exists()
+    # the oracle's only error is the grid round trip: close to WCSPH over a few frames
+    assert m["mse20"] < 1e-4
+
+
+def test_bench_table_and_json(model_dir, tmp_path):
+    res = bench(tiny_scene(), model_dir, steps=5, warmup=2, threads=1)
+    assert set(res["wcsph"]) == {label for label, _ in WCSPH_OPS} | {"overall"}
+    assert set(res["neural"]) == {label for label, _ in NEURAL_OPS} | {"overall"}
+    assert all(v > 0 for v in res["wcsph"].values()) and all(v > 0 for v in res["neural"].values())
+    assert res["ratio"] == pytest.approx(res["neural"]["overall"] / res["wcsph"]["overall"])
+    assert res["shared"]["neural"]["viscosity"] > 0 and res["shared"]["neural"]["neighbours_for_viscosity"] > 0
+    assert res["steps"] == {"wcsph": 5, "neural": 5} and res["active_cells_mean"] > 0
+    r = runner.invoke(app, ["bench", "dam_break", "--model", str(model_dir), "--steps", "3", "--warmup", "1",
+                            "--json", str(tmp_path / "b.json")])
+    assert r.exit_code == 0, r.output
+    for text in ("neighbour_data", "prediction", "viscosity (shared)", "3.98x"):
+        assert text in r.output, text
+    saved = json.loads((tmp_path / "b.json").read_text())
+    assert saved["scene"] == "dam_break" and saved["thesis"]["wcsph"]["overall"] == 3.7342
+
+
+def test_cli_errors_are_clear(model_dir, tmp_path):
+    r = runner.invoke(app, ["bench", "dam_break", "--model", str(tmp_path / "nope")])
+    assert r.exit_code == 2 and "not found" in r.output
+    r = runner.invoke(app, ["evaluate", "dam_break", "--model", str(model_dir), "--set", "physics.rest_density=500",
+                            "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "rest_density" in r.output
+    r = runner.invoke(app, ["bench", "dam_break", "--model", "oracle", "--backend", "gpu"])
+    assert r.exit_code == 2

@@ -1,0 +1,281 @@
+"""Neural pressure force: oracle round trip, bias removal, collisions, fused MLP, short runs."""
+
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from nnsph.grid.features import GridWorkspace, active_cells, cell_features_at, flag_grid
+from nnsph.neural.mlp import FusedMLP, TorchMLP
+from nnsph.neural.pressure import (
+    NeuralPressure,
+    OraclePressure,
+    active_cells_separable,
+    bundled_model_path,
+    debias_to_grid,
+    neural_pressure_model,
+)
+from nnsph.nn.model import MLP, xavier_init_
+from nnsph.nn.modelfile import ModelFileError, ModelSpecError, load_model
+from nnsph.run import simulate
+from nnsph.scene.config import scene_from_dict, scene_to_toml
+from nnsph.sph.solver import SPHParams, WCSPHPressure, make_simulation
+
+# A 24 x 24 dam break with an obstacle: ~100 fluid particles, fast to simulate and to learn.
+TINY_SCENE = {"name": "tiny_dam", "domain": {"cells": [24, 24], "wall": 1},
+              "fluid": [{"min": [15, 1], "max": [23, 13]}], "obstacle": [{"min": [8, 1], "max": [10, 4]}],
+              "physics": {"sound_speed": 120.0}, "time": {"frames": 40}}
+
+
+def tiny_scene(**physics):
+    d = {**TINY_SCENE, "physics": {**TINY_SCENE["physics"], **physics}}
+    return scene_from_dict(d)
+
+
+def build_tiny_model(root: Path, frames: int = 25, epochs: int = 15) -> Path:
+    """Generate a small dataset from the tiny scene and train a thesis-architecture network on
+    it (a few seconds); returns the model folder."""
+    from nnsph.data.generate import GenerateConfig, Source, generate
+    from nnsph.nn.train import TrainConfig, train
+
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "tiny.toml").write_text(scene_to_toml(tiny_scene()))
+    cfg = GenerateConfig(source=[Source(scene=str(root / "tiny.toml"))], frames=frames)
+    generate(cfg, root / "ds", workers=0, progress=False)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny matmuls: one thread is faster on a shared machine
+    try:
+        train(root / "ds", root / "model", TrainConfig(epochs=epochs, batch_size=64, seed=0),
+              show_progress=False, tensorboard=False)
+    finally:
+        torch.set_num_threads(threads)
+    return root / "model"
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    return build_tiny_model(tmp_path_factory.mktemp("tiny"))
+
+
+@pytest.fixture(scope="module")
+def moved_state():
+    """Fluid positions and velocities after 150 WCSPH steps (the column is collapsing)."""
+    sim = make_simulation(tiny_scene())
+    for _ in range(150):
+        sim.step()
+    x, v = np.empty_like(sim.x), np.empty_like(sim.v)
+    return sim.unsorted(sim.x, x), sim.unsorted(sim.v, v)
+
+
+# ---------------------------------------------------------------- NumPy references
+
+
+def bilinear_weights(x, dx, nx, ny):
+    """Cells [n, 4] and weights [n, 4] of bilinear interpolation among cell centres (clamped)."""
+    u = np.clip(x[:, 0] / dx - 0.5, 0.0, nx - 1.0)
+    v = np.clip(x[:, 1] / dx - 0.5, 0.0, ny - 1.0)
+    i0 = np.minimum(u.astype(int), nx - 2)
+    j0 = np.minimum(v.astype(int), ny - 2)
+    fx, fy = u - i0, v - j0
+    cells = np.stack([i0 * ny + j0, i0 * ny + j0 + 1, (i0 + 1) * ny + j0, (i0 + 1) * ny + j0 + 1], axis=1)
+    w = np.stack([(1 - fx) * (1 - fy), (1 - fx) * fy, fx * (1 - fy), fx * fy], axis=1)
+    return cells, w
+
+
+def splat_then_interpolate(x, f, dx, shape):
+    """Thesis 4.1.4 then 4.4: F_c = sum_j w_c(x_j) f_j, then f_i = sum_c w_c(x_i) F_c."""
+    cells, w = bilinear_weights(x, dx, *shape)
+    F = np.zeros((shape[0] * shape[1], 2))
+    np.add.at(F, cells.ravel(), (w[..., None] * f[:, None, :]).reshape(-1, 2))
+    return (w[..., None] * F[cells]).sum(axis=1), F.reshape(*shape, 2)
+
+
+# ---------------------------------------------------------------- oracle
+
+
+def test_oracle_reproduces_splatted_and_interpolated_wcsph_forces(moved_state):
+    sc = tiny_scene()
+    x, v = moved_state
+    wc = make_simulation(sc, WCSPHPressure(), x0=x, v0=v)
+    wc.prepare()
+    orc = make_simulation(sc, OraclePressure(sc), x0=x, v0=v)
+    orc.prepare()
+    assert np.array_equal(wc.ids, orc.ids)  # same sort, so the same particle in every slot
+    f = wc.f_p
+    assert np.abs(f).max() > 1e3  # a real, nonzero force field
+    ref, F = splat_then_interpolate(wc.x, f, sc.dx, sc.shape)
+    scale = np.abs(f).max()
+    assert np.allclose(orc.f_p, ref, rtol=0, atol=1e-12 * scale)
+    # ... and with the pipeline's own functions (the training targets of nnsph.data.generate)
+    ws = GridWorkspace(sc.shape, sc.dx, sc.h)
+    targets = ws.forces_to_grid(wc.x, f).copy()
+    assert np.allclose(targets, F, atol=1e-12 * scale)
+    assert np.allclose(ws.forces_to_particles(targets, wc.x), orc.f_p, atol=1e-12 * scale)
+    # the round trip smooths: not the raw forces, but the same total force
+    assert not np.allclose(orc.f_p, f, atol=1e-3 * scale)
+    assert np.allclose(F.reshape(-1, 2).sum(0), f.sum(0), atol=1e-9 * scale)
+    # density and pressure are WCSPH's (the viscosity sees the same rho as in WCSPH)
+    assert np.array_equal(orc.rho, wc.rho) and np.array_equal(orc.p, wc.p)
+
+
+# ---------------------------------------------------------------- neural step
+
+
+def test_neural_grids_match_workspace_and_step4_is_plain_bilinear(model_dir, moved_state):
+    sc = tiny_scene()
+    x, v = moved_state
+    nm = NeuralPressure(sc, load_model(model_dir))
+    sim = make_simulation(sc, nm, x0=x, v0=v)
+    sim.prepare()
+    P = SPHParams.from_scene(sc)
+    ws = GridWorkspace(sc.shape, sc.dx, sc.h)
+    pg = ws.pseudo_pressure_grid(sim.x, P.m, P.rho0, nm.p0, P.gamma)
+    assert np.allclose(nm.ws.p_grid, pg, rtol=1e-12, atol=0)
+    assert np.allclose(sim.rho, ws.rho, rtol=1e-12) and np.allclose(sim.p, ws.p, rtol=1e-12)
+    assert nm.n_active == len(active_cells(pg)) > 0
+    cells, w = bilinear_weights(sim.x, sc.dx, *sc.shape)
+    F = nm.ws.f_grid.reshape(-1, 2)
+    assert np.allclose(sim.f_p, (w[..., None] * F[cells]).sum(axis=1), rtol=1e-12, atol=1e-9)
+
+
+def test_bias_removal_gives_exactly_zero_for_zero_pressures(model_dir):
+    sc = tiny_scene()
+    model = load_model(model_dir)
+    nm = NeuralPressure(sc, model)
+    flags = flag_grid(sc.solid_mask())
+    zero = np.zeros(sc.shape)
+    cells = np.arange(zero.size)
+    feats = np.empty((zero.size, 18), np.float32)
+    cell_features_at(zero, flags, cells, feats)
+    raw = model.predict(feats)
+    assert np.abs(raw).max() > 1e-3 * model.force_max  # the network has a bias to remove ...
+    # ... and removing it gives exactly zero, for any cells in any order (any block position)
+    some = np.random.default_rng(0).permutation(cells)[:137]
+    pred = nm.mlp.forward(np.ascontiguousarray(feats[some]), np.empty((len(some), 2), np.float32))
+    f = np.zeros((zero.size, 2))
+    debias_to_grid(pred, some, nm.bias, nm.force_max, f)
+    assert not np.any(f)
+    assert not np.any(nm.cell_forces(zero))  # no active cell: the step skips them all
+    # a sparse fluid (one particle per 3 x 3 cells) has zero pseudo pressure everywhere: zero force
+    g = np.arange(3.5, 20.0, 3.0)
+    x = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    sim = make_simulation(sc, nm, x0=x, v0=np.zeros_like(x))
+    sim.prepare()
+    assert nm.n_active == 0 and not np.any(sim.f_p) and np.all(sim.rho > 0)
+
+
+def test_cached_bias_equals_the_per_step_one(model_dir, moved_state):
+    sc = tiny_scene()
+    model = load_model(model_dir)
+    nm = NeuralPressure(sc, model)
+    sim = make_simulation(sc, nm, x0=moved_state[0], v0=moved_state[1])
+    sim.prepare()
+    pg = nm.ws.p_grid
+    cells = active_cells(pg).copy()
+    flags = flag_grid(sc.solid_mask())
+    feats = np.empty((len(cells), 18), np.float32)
+    zero_feats = np.empty_like(feats)
+    cell_features_at(pg, flags, cells, feats)
+    cell_features_at(np.zeros_like(pg), flags, cells, zero_feats)
+    per_step_bias = model.predict(zero_feats)  # torch, thesis 4.4.1 as written: predict twice
+    assert np.allclose(nm.bias[cells] * model.force_max, per_step_bias, atol=1e-5 * model.force_max)
+    expected = np.zeros((pg.size, 2))
+    expected[cells] = model.predict(feats) - per_step_bias
+    assert np.abs(expected).max() > 1e-3 * model.force_max
+    assert np.allclose(nm.ws.f_grid.reshape(-1, 2), expected, atol=1e-5 * model.force_max)
+
+
+@given(seed=st.integers(0, 2**32 - 1), cells_per_step=st.floats(0.01, 3.0), steps=st.integers(1, 3))
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_collision_enforcement_keeps_particles_out_of_solids(model_dir, moved_state, seed, cells_per_step, steps):
+    sc = tiny_scene()
+    nm = NeuralPressure(sc, load_model(model_dir))
+    sim = make_simulation(sc, nm, x0=moved_state[0], v0=moved_state[1])
+    rng = np.random.default_rng(seed)
+    solid = sc.solid_mask()
+    for _ in range(steps):
+        # random velocities up to `cells_per_step` cells per step, also fast enough to tunnel
+        sim.v[:] = rng.uniform(-1, 1, sim.v.shape) * cells_per_step * sc.dx / sim.params.dt
+        sim.prepare()
+        sim.integrate()
+        i, j = np.floor(sim.x / sc.dx).astype(int).T
+        assert ((i >= 0) & (i < sc.shape[0]) & (j >= 0) & (j < sc.shape[1])).all()
+        assert not solid[i, j].any()
+
+
+def test_short_neural_run_stays_finite(model_dir):
+    res = simulate(tiny_scene(), neural_pressure_model(tiny_scene(), model_dir), frames=20, progress=False)
+    assert res.ok, res.status
+    tr = res.trajectory
+    assert tr.n_frames == 20 and np.isfinite(tr.positions).all() and np.isfinite(tr.velocities).all()
+    fluid = tr.kinds == 0
+    assert np.abs(tr.pressure_forces[1:, fluid]).max() > 0  # the network does push
+
+
+@given(arrays(np.float64, st.tuples(st.integers(2, 12), st.integers(2, 12)),
+              elements=st.sampled_from([0.0, 0.0, 0.0, 1.0, -2.5, 1e-300])))
+@settings(max_examples=60, deadline=None)
+def test_separable_active_cells_equal_the_feature_module(pg):
+    nx, ny = pg.shape
+    cells = np.empty(nx * ny, np.int64)
+    got = active_cells_separable(pg, np.zeros((nx, ny), np.uint8), np.zeros((nx, ny), np.uint8),
+                                 np.zeros(nx + 1, np.int64), cells)
+    assert np.array_equal(got, active_cells(pg))
+
+
+# ---------------------------------------------------------------- fused MLP
+
+
+@pytest.mark.parametrize("hidden", [(20, 20, 20), (7, 13), (3,)])
+@pytest.mark.parametrize("m", [0, 1, 129, 1000])
+def test_fused_mlp_equals_torch(hidden, m):
+    net = MLP(18, hidden, 2)
+    xavier_init_(net, torch.Generator().manual_seed(m + len(hidden)))
+    with torch.no_grad():
+        for lin in net.linears:
+            lin.bias.uniform_(-0.5, 0.5)
+    div = np.concatenate([np.full(9, 5e4), np.ones(9)])
+    rng = np.random.default_rng(m)
+    x = np.concatenate([rng.uniform(0, 6e4, (m, 9)), rng.integers(0, 2, (m, 9))], axis=1).astype(np.float32)
+    with torch.inference_mode():
+        ref = net(torch.from_numpy(x) / torch.from_numpy(div.astype(np.float32))).numpy()
+    for cls in (FusedMLP, TorchMLP):
+        out = np.full((m, 2), np.nan, np.float32)
+        cls(net, div).forward(x, out)
+        assert np.allclose(out, ref, rtol=0, atol=1e-5), cls.__name__
+    # thread count does not change the result
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        out2 = np.empty((m, 2), np.float32)
+        FusedMLP(net, div).forward(x, out2)
+        numba.set_num_threads(1)
+        out1 = np.empty((m, 2), np.float32)
+        FusedMLP(net, div).forward(x, out1)
+    finally:
+        numba.set_num_threads(old)
+    assert np.array_equal(out1, out2)
+
+
+# ---------------------------------------------------------------- model checks
+
+
+def test_model_that_does_not_fit_the_scene_is_refused(model_dir):
+    with pytest.raises(ModelSpecError, match="rest_density"):
+        neural_pressure_model(tiny_scene(rest_density=500.0), model_dir)
+    with pytest.raises(ModelFileError, match="not found"):
+        neural_pressure_model(tiny_scene(), model_dir / "missing")
+    nm = neural_pressure_model(tiny_scene(sound_speed=60.0), model_dir)  # other stiffness B: a note only
+    assert nm.notes and "p0" in nm.notes[0]
+    assert isinstance(neural_pressure_model(tiny_scene(), "oracle"), OraclePressure)
+
+
+@pytest.mark.skipif(bundled_model_path().is_file(), reason="a bundled model exists")
+def test_no_bundled_model_is_a_clear_error():
+    with pytest.raises(ModelFileError, match="--model"):
+        neural_pressure_model(tiny_scene(), None)
