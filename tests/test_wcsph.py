@@ -53,7 +53,7 @@ def test_internal_forces_conserve_momentum(seed):
     rho = rng.uniform(900.0, 1100.0, n)
     p = rng.uniform(0.0, 1e5, n)
     f = np.empty((n, 2))
-    pressure_force(xs, rho, p, start, xb, np.zeros(0), start_b, 1.0, grid.ncx, grid.ncy, 1.0, 1.0, 1.0, f)
+    pressure_force(xs, p / rho**2, start, xb, np.zeros(0), start_b, 1.0, grid.ncx, grid.ncy, 1.0, 1.0, 1.0, f)
     assert np.abs(f.sum(axis=0)).max() < 1e-9 * np.abs(f).sum()      # pairwise antisymmetric
     v = rng.normal(0.0, 3.0, (n, 2))
     a = np.empty((n, 2))
@@ -153,3 +153,16 @@ def test_fused_pressure_viscosity_pass_equals_separate_passes():
     assert np.allclose(a.f_p, b.f_p, rtol=1e-9, atol=1e-9 * np.abs(a.f_p).max())
     assert np.allclose(a.a_visc, b.a_visc, rtol=1e-9, atol=1e-9 * np.abs(a.a_visc).max())
     assert np.allclose(a.x, b.x, atol=1e-9)
+
+
+@pytest.mark.parametrize("gamma", [1.0, 7.0, 7.5])
+def test_tait_equation_of_state(gamma):
+    from nnsph.sph.eos import pressure
+
+    rho = np.linspace(950.0, 1100.0, 301)
+    p, a = np.empty_like(rho), np.empty_like(rho)
+    pressure(rho, 1000.0, 9e6, gamma, p, a)
+    ref = np.maximum(9e6 * ((rho / 1000.0) ** gamma - 1.0), 0.0)       # clamped at 0 (thesis 4.1.2)
+    assert np.allclose(p, ref, rtol=1e-12, atol=1e-6)
+    assert np.allclose(a, ref / rho**2, rtol=1e-12, atol=1e-12)
+    assert (p[rho < 1000.0] == 0).all()

@@ -118,7 +118,7 @@ def demo_cmd(
     out: Path = typer.Option(Path("out/demo"), "--out"),
     frames: Optional[int] = typer.Option(None, "--frames", min=2, help="shorten the run (tests)"),
 ) -> None:
-    """Run the bundled dam break and write a video and a frame strip to OUT."""
+    """The bundled dam break with the bundled neural model and WCSPH: video, strip, metrics, timing in OUT."""
     from nnsph.demo import run_demo
 
     run_demo(out, frames=frames, console=console)

@@ -44,7 +44,7 @@ def evaluate_command(
     from nnsph.neural.evaluate import evaluate
     from nnsph.nn.modelfile import ModelFileError, ModelSpecError
 
-    console = Console(soft_wrap=True)
+    console = Console(soft_wrap=True, width=max(Console().width, 100))
     sc = _load_scene(console, scene, set_)
     out = out or Path("eval") / sc.name
     try:
@@ -75,7 +75,7 @@ def evaluate_command(
 def print_bench(console: Console, r: dict) -> None:
     """Table 6.1 layout: WCSPH and model operations side by side with the thesis's numbers."""
     th = r["thesis"]
-    t = Table("WCSPH", "ms", "thesis", "", "model" if r["solver"] == "neural" else r["solver"], "ms", "thesis",
+    t = Table("WCSPH", "ms", "thesis", "model" if r["solver"] == "neural" else r["solver"], "ms", "thesis",
               title=f"{r['scene']}: {r['n_fluid']} fluid particles, grid {r['grid'][0]}x{r['grid'][1]}, "
                     f"{r['threads']} thread(s), ms per step")
     wc = [(k, v) for k, v in r["wcsph"].items() if k != "overall"]
@@ -83,13 +83,12 @@ def print_bench(console: Console, r: dict) -> None:
     for k in range(max(len(wc), len(nn))):
         left = (wc[k][0], f"{wc[k][1]:.4f}", _fmt(th["wcsph"].get(wc[k][0]))) if k < len(wc) else ("", "", "")
         right = (nn[k][0], f"{nn[k][1]:.4f}", _fmt(th["neural"].get(nn[k][0]))) if k < len(nn) else ("", "", "")
-        t.add_row(*left, "", *right)
-    t.add_row("overall", f"{r['wcsph']['overall']:.4f}", _fmt(th["wcsph"]["overall"]), "",
+        t.add_row(*left, *right)
+    t.add_row("overall", f"{r['wcsph']['overall']:.4f}", _fmt(th["wcsph"]["overall"]),
               "overall", f"{r['neural']['overall']:.4f}", _fmt(th["neural"]["overall"]), style="bold")
     sw, sn = r["shared"]["wcsph"], r["shared"]["neural"]
-    t.add_row("viscosity (shared)", f"{sw['viscosity']:.4f}", "", "", "viscosity (shared)",
-              f"{sn['viscosity']:.4f}", "")
-    t.add_row("", "", "", "", "  + its neighbour search", f"{sn['neighbours_for_viscosity']:.4f}", "")
+    t.add_row("viscosity (shared)", f"{sw['viscosity']:.4f}", "", "viscosity (shared)", f"{sn['viscosity']:.4f}", "")
+    t.add_row("", "", "", "  + its neighbour search", f"{sn['neighbours_for_viscosity']:.4f}", "")
     console.print(t)
     ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
     active = "" if r["active_cells_mean"] is None else f", {r['active_cells_mean']:.0f} active cells per step"
@@ -116,7 +115,7 @@ def bench_command(
     from nnsph.neural.mlp import BACKENDS
     from nnsph.nn.modelfile import ModelFileError, ModelSpecError
 
-    console = Console(soft_wrap=True)
+    console = Console(soft_wrap=True, width=max(Console().width, 110))  # the table needs ~100 columns
     if backend not in BACKENDS:
         raise typer.BadParameter(f"expected one of {', '.join(BACKENDS)}, got {backend!r}", param_hint="--backend")
     sc = _load_scene(console, scene, set_)

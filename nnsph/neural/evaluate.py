@@ -35,7 +35,7 @@ WCSPH_OPS = (("density", "density"), ("pressure", "pressure"), ("pressure_forces
 NEURAL_OPS = (("density_grid", "density_grid"), ("pseudo_pressure_grid", "pseudo_pressure_grid"),
               ("feature_vector", "feature_vector"), ("prediction", "prediction"),
               ("interpolation", "interpolation"))
-ORACLE_OPS = WCSPH_OPS[:3] + (("forces_to_grid", "forces_to_grid"), ("interpolation", "interpolation"))
+ORACLE_OPS = WCSPH_OPS + (("forces_to_grid", "forces_to_grid"), ("interpolation", "interpolation"))
 STRIP_EVERY = 40  # thesis Figures 5.3-5.5: every 40th frame
 STRIP_PANELS = 8
 

@@ -73,13 +73,14 @@ def visc_pi(vdotx, r2, rho_sum, k, eps_h2):
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def pressure_force(x, rho, p, cell_start, xb, ab, cell_start_b, inv, ncx, ncy, m, mb, h, f_out):
-    """Pressure force f_out[n, 2] [mass length / s^2] on fluid particles sorted by cell."""
+def pressure_force(x, p_rho2, cell_start, xb, ab, cell_start_b, inv, ncx, ncy, m, mb, h, f_out):
+    """Pressure force f_out[n, 2] [mass length / s^2] on fluid particles sorted by cell, from
+    p_rho2[n] = p / rho^2 of the fluid and ab[nb] = p_b / rho_b^2 of the boundary particles."""
     r2max = 4.0 * h * h
     for i in prange(x.shape[0]):
         xi = x[i, 0]
         yi = x[i, 1]
-        ai = p[i] / (rho[i] * rho[i])
+        ai = p_rho2[i]
         cx = min(max(int(xi * inv), 0), ncx - 1)
         cy = min(max(int(yi * inv), 0), ncy - 1)
         fx = 0.0
@@ -95,7 +96,7 @@ def pressure_force(x, rho, p, cell_start, xb, ab, cell_start_b, inv, ncx, ncy, m
                 dy = yi - x[j, 1]
                 r2 = dx * dx + dy * dy
                 if r2 < r2max and j != i:
-                    s = (ai + p[j] / (rho[j] * rho[j])) * dW_over_r(math.sqrt(r2), h)
+                    s = (ai + p_rho2[j]) * dW_over_r(math.sqrt(r2), h)
                     fx += s * dx
                     fy += s * dy
             for j in range(cell_start_b[row + x0], cell_start_b[row + x1]):
@@ -152,7 +153,7 @@ def viscosity(x, v, rho, cell_start, xb, cell_start_b, inv, ncx, ncy, m, mb, h, 
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def pressure_viscosity(x, v, rho, p, cell_start, xb, ab, cell_start_b, inv, ncx, ncy, m, mb, h, alpha, c0,
+def pressure_viscosity(x, v, rho, p_rho2, cell_start, xb, ab, cell_start_b, inv, ncx, ncy, m, mb, h, alpha, c0,
                        no_slip, f_out, a_out):
     """`pressure_force` and `viscosity` in one neighbour pass (same terms; tests check equality)."""
     r2max = 4.0 * h * h
@@ -161,7 +162,7 @@ def pressure_viscosity(x, v, rho, p, cell_start, xb, ab, cell_start_b, inv, ncx,
     for i in prange(x.shape[0]):
         xi = x[i, 0]
         yi = x[i, 1]
-        ai = p[i] / (rho[i] * rho[i])
+        ai = p_rho2[i]
         cx = min(max(int(xi * inv), 0), ncx - 1)
         cy = min(max(int(yi * inv), 0), ncy - 1)
         fx = 0.0
@@ -180,7 +181,7 @@ def pressure_viscosity(x, v, rho, p, cell_start, xb, ab, cell_start_b, inv, ncx,
                 r2 = dx * dx + dy * dy
                 if r2 < r2max and j != i:
                     g = dW_over_r(math.sqrt(r2), h)
-                    s = (ai + p[j] / (rho[j] * rho[j])) * g
+                    s = (ai + p_rho2[j]) * g
                     fx += s * dx
                     fy += s * dy
                     vx = (v[i, 0] - v[j, 0]) * dx + (v[i, 1] - v[j, 1]) * dy

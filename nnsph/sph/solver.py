@@ -123,16 +123,16 @@ class WCSPHPressure:
             density(sim.x, nb.cell_start, sim.xb, nb.cell_start_b, nb.inv, nb.grid.ncx, nb.grid.ncy,
                     P.m, P.mb, P.h, rho_out)
         with sim.timers.section("pressure"):
-            pressure(rho_out, P.rho0, P.B, P.gamma, p_out)
+            pressure(rho_out, P.rho0, P.B, P.gamma, p_out, sim.p_rho2)
             wall_pressure(sim.xb, sim.x, rho_out, p_out, nb.cell_start, nb.inv, nb.grid.ncx, nb.grid.ncy, P.h,
                           P.gravity[0], P.gravity[1], P.rho0, P.B, P.gamma, sim.ab)
         with sim.timers.section("pressure_forces"):
             if self.fuses_viscosity:
-                pressure_viscosity(sim.x, sim.v, rho_out, p_out, nb.cell_start, sim.xb, sim.ab, nb.cell_start_b, nb.inv,
+                pressure_viscosity(sim.x, sim.v, rho_out, sim.p_rho2, nb.cell_start, sim.xb, sim.ab, nb.cell_start_b, nb.inv,
                                    nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, P.alpha, P.c0, P.no_slip,
                                    f_out, a_out)
             else:
-                pressure_force(sim.x, rho_out, p_out, nb.cell_start, sim.xb, sim.ab, nb.cell_start_b, nb.inv,
+                pressure_force(sim.x, sim.p_rho2, nb.cell_start, sim.xb, sim.ab, nb.cell_start_b, nb.inv,
                                nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, f_out)
 
 
@@ -178,6 +178,7 @@ class Simulation:
     # per-step buffers, allocated once
     rho: np.ndarray = None
     p: np.ndarray = None
+    p_rho2: np.ndarray = None
     f_p: np.ndarray = None
     a_visc: np.ndarray = None
     _x2: np.ndarray = None
@@ -309,6 +310,6 @@ def make_simulation(scene: Scene, pressure_model: PressureModel | None = None,
     return Simulation(
         scene=scene, params=P, pressure_model=pressure_model or WCSPHPressure(), x=x, v=v,
         ids=np.arange(n, dtype=np.int64), xb=xb, ab=np.zeros(len(xb)), solid=solid, nbrs=nbrs, timers=timers or Timers(),
-        rho=np.empty(n), p=np.empty(n), f_p=np.empty((n, 2)), a_visc=np.empty((n, 2)),
+        rho=np.empty(n), p=np.empty(n), p_rho2=np.empty(n), f_p=np.empty((n, 2)), a_visc=np.empty((n, 2)),
         _x2=np.empty((n, 2)), _v2=np.empty((n, 2)), _ids2=np.empty(n, np.int64), _clipped=np.zeros(n, np.int8),
     )

@@ -1,0 +1,51 @@
+"""End to end: `nnsph reproduce --scale quick` and the demo's code path on a shortened scene."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from nnsph.cli.main import app
+
+runner = CliRunner()
+
+
+@pytest.mark.slow
+def test_reproduce_quick_writes_report_and_resumes(tmp_path):
+    out = tmp_path / "repro"
+    r = runner.invoke(app, ["reproduce", "--scale", "quick", "--out", str(out), "--workers", "0"])
+    assert r.exit_code == 0, r.output
+    md = (out / "report.md").read_text()
+    for part in ("Datasets and training", "Cost curves", "Figure 5.12", "| dam_break | WCSPH |", "| resting_fluid | model3 |",
+                 "Quality bars", "Table 6.1", "Discussion"):
+        assert part in md, part
+    assert "data:image/png;base64" in (out / "report.html").read_text()
+    for m in ("model1", "model2", "model3"):
+        assert (out / "models" / m / "model.pt").exists() and (out / "models" / m / "cost.png").exists()
+        for s in ("falling_fluid", "resting_fluid", "dam_break"):
+            rep = json.loads((out / "eval" / m / s / "metrics.json").read_text())
+            assert rep["model"]["in_solids"] == 0 and rep["model"]["escaped"] == 0
+            assert (out / "eval" / m / s / "strip.png").exists()
+    # a second run finds every stage done and only rewrites the report
+    stamp = (out / "models" / "model2" / "model.pt").stat().st_mtime_ns
+    r = runner.invoke(app, ["reproduce", "--scale", "quick", "--out", str(out), "--workers", "0"])
+    assert r.exit_code == 0, r.output
+    assert (out / "models" / "model2" / "model.pt").stat().st_mtime_ns == stamp
+    assert "training" not in r.output and "evaluating" not in r.output
+
+
+def test_demo_code_path_on_a_short_run(tmp_path, monkeypatch):
+    """The demo with a (tiny, freshly trained) model standing in for the bundled one."""
+    from nnsph.data.generate import load_config, generate
+    from nnsph.nn.train import TrainConfig, train
+    import nnsph.neural.pressure as neural_pressure
+
+    cfg, _ = load_config("thesis_model2")
+    generate(cfg, tmp_path / "ds", workers=0, frames=3, progress=False)
+    train(tmp_path / "ds", tmp_path / "model", TrainConfig(epochs=1), show_progress=False, tensorboard=False)
+    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda: tmp_path / "model" / "model.pt")
+    r = runner.invoke(app, ["demo", "--out", str(tmp_path / "demo"), "--frames", "4"])
+    assert r.exit_code == 0, r.output
+    for f in ("side_by_side.mp4", "strip_pair.png", "metrics.json", "timing.md"):
+        assert (tmp_path / "demo" / f).stat().st_size > 0, f
+    assert "pressure-force time per step" in r.output and "thesis: 3.98x" in r.output
