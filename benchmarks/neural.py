@@ -26,14 +26,16 @@ from nnsph.scene.config import load_scene, scene_from_dict
 
 def scaled_dam_break(n_fluid: int):
     """The thesis dam break (64 x 64 cells, 16 x 32 column at the right wall, 4 x 8 obstacle)
-    scaled by s = sqrt(n_fluid / 512) in both directions: about n_fluid particles, one per cell."""
+    scaled by s = sqrt(n_fluid / 512) in both directions: about n_fluid particles, one per cell.
+    The column starts hydrostatically compressed, so after the short warm-up the pressure (and
+    the set of active cells) covers the whole column, as it does in the thesis scene after a while."""
     s = math.sqrt(n_fluid / 512)
     n, w, h = round(64 * s), round(16 * s), round(32 * s)
     ox, ow, oh = round(24 * s), max(round(4 * s), 1), round(8 * s)
     return scene_from_dict({
         "name": f"dam_break_x{s:.3g}",
         "domain": {"cells": [n, n], "cell_size": 1.0, "wall": 1},
-        "fluid": [{"min": [n - 1 - w, 1], "max": [n - 1, 1 + h]}],
+        "fluid": [{"min": [n - 1 - w, 1], "max": [n - 1, 1 + h], "hydrostatic": True}],
         "obstacle": [{"min": [ox, 1], "max": [ox + ow, 1 + oh]}],
         "physics": {"viscosity": 0.08},
         "time": {"dt": "auto"},

@@ -3,8 +3,9 @@ fluid particles, on 1 and 2 threads, with the per-operation breakdown of thesis 
 
     python benchmarks/wcsph.py [--sizes 5000,20000,80000] [--threads 1,2] [--steps 200] [--repeats 3]
 
-Kernel support 2 dx (h = cell_size), float64, median of `repeats` runs. If PySPH is importable,
-its dam break at the same particle count is timed in the same run (ratio printed).
+Kernel support 2 dx (h = cell_size), float64, median of `repeats` runs. The PySPH and
+SPlisHSPlasH figures are the reference measurements quoted in issue 2 (same machine kind, same
+N and support); PySPH is not installed here, so it is not re-timed in the same run.
 """
 
 from __future__ import annotations
@@ -55,14 +56,6 @@ def time_run(n_fluid: int, threads: int, steps: int, warmup: int = 20) -> dict:
     ms = 1e3 * (time.perf_counter() - t0) / steps
     return {"n_fluid": sim.n_fluid, "threads": threads, "ms_per_step": ms,
             "particle_steps_per_s": sim.n_fluid / ms * 1e3, "ops_ms": timers.per_step_ms()}
-
-
-def pysph_ms(n_fluid: int, threads: int) -> float | None:  # pragma: no cover - optional
-    try:
-        import pysph  # noqa: F401
-    except ImportError:
-        return None
-    return None  # PySPH not installed on this machine: nothing to compare in-process
 
 
 def main() -> None:

@@ -210,3 +210,28 @@ def test_nan_and_far_positions_do_not_crash():
     out = np.empty(3)
     interp_bspline(np.ones(shape), 1.0, x, out, 2)
     assert out[2] == pytest.approx(1.0)
+
+
+def test_wall_particles_complete_density_and_pressure_at_a_wall():
+    """Fluid lattice next to a wall of ghost particles continuing the lattice: with the ghosts in
+    the density grid the fluid near the wall reads the same density as inside, and with
+    wall_pressure the pressure grid stays uniform across the wall instead of dropping to 0."""
+    dx, rho0, B, s = 1.0, 1000.0, 5.6e6, 0.999
+    x_all = 1.0 + (_lattice(20, dx, (0.0, 0.0)) - 1.0) * s  # uniformly compressed lattice
+    wall = x_all[:, 0] < 6.0  # columns left of x = 6 are the wall
+    xf, xw = np.ascontiguousarray(x_all[~wall]), np.ascontiguousarray(x_all[wall])
+    m = rho0 * dx * dx
+    shape = (22, 22)
+    expect = B * ((1.0 / s**2) ** 7 - 1.0)
+    rows = (xf[:, 1] > 6) & (xf[:, 1] < 14)
+    p_no, _, _, pp_no = pseudo_pressure_grid_bspline(xf, m, rho0, B, 7.0, dx, shape)
+    p_w, _, _, pp_w = pseudo_pressure_grid_bspline(xf, m, rho0, B, 7.0, dx, shape, x_extra=xw, wall_pressure=True)
+    near = rows & (xf[:, 0] < 7.5)  # first fluid column(s) at the wall
+    assert pp_no[near].max() < 0.5 * expect  # without ghosts the wall looks like a free surface
+    np.testing.assert_allclose(pp_w[rows & (xf[:, 0] < 15)], expect, rtol=3e-3)
+    # pressure grid: uniform from the first fluid cell on (x cells 6..12); the last wall cell
+    # (centre 5.5) misses the 1/8 weight of the ghosts one further in, which have no fluid
+    # within reach (den < min_weight) and so no pressure: 7/8 of it
+    np.testing.assert_allclose(p_w[6:13, 7:13], expect, rtol=3e-3)
+    np.testing.assert_allclose(p_w[5, 7:13], 0.875 * expect, rtol=1e-2)
+    assert p_no[6, 10] < 0.8 * expect and p_no[5, 10] < 0.5 * expect

@@ -46,3 +46,12 @@ def test_simulate_blow_up_exit_code_and_frames_kept(tmp_path):
                             "--set", "time.dt=0.02"])
     assert r.exit_code == 1 and "check failed" in r.output
     assert read_trajectory(tmp_path / "trajectory.h5").n_frames >= 1
+
+
+def test_simulate_neural_with_a_bad_model_is_a_clear_error(tmp_path):
+    bad = tmp_path / "model.pt"
+    bad.write_bytes(b"\x00garbage")
+    r = runner.invoke(app, ["simulate", "dam_break", "--solver", "neural", "--model", str(bad), "--frames", "2"])
+    assert r.exit_code == 2 and str(bad) in r.output
+    r = runner.invoke(app, ["simulate", "dam_break", "--model", str(bad)])
+    assert r.exit_code == 2 and "--solver neural" in r.output

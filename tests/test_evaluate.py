@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from test_neural import build_tiny_model, tiny_scene
+from test_neural import build_tiny_model, one_thread, tiny_scene  # noqa: F401 (autouse fixture)
 from typer.testing import CliRunner
 
 from nnsph.cli.main import app

@@ -57,6 +57,16 @@ def build_tiny_model(root: Path, frames: int = 25, epochs: int = 15) -> Path:
     return root / "model"
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    # ~100 particles: a second thread costs more than it saves, and on a busy 2-core machine
+    # every parallel region would wait for it.
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(old)
+
+
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory):
     return build_tiny_model(tmp_path_factory.mktemp("tiny"))

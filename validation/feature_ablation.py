@@ -19,24 +19,36 @@ samples and the test at most --max-test, drawn with fixed seeds.
 
 Metrics on held-out samples (forces in physical units):
   rel. L1 = sum_s sum_k |f_sk - f^_sk| / sum_s sum_k |f_sk| (zero prediction = 1), for
-  (a) zero, (b) least-squares linear fit with intercept, (c) MLP 3 x 20 tanh (thesis 4.2,
-  Xavier init, Adam lr 1e-3, batch 256, --epochs epochs, MSE on normalised targets), per gravity
-  too; (d) Pearson correlation of the pooled force components with the pooled components of
-  -grad p, the central difference of the variant's pressure grid (3x3 feature; outside = 0).
+  (a) zero, (b) least-squares linear fit with intercept in the variant's normalised space
+  (the same as on raw features for the affine normalisations), (c) MLP 3 x 20 tanh (thesis 4.2,
+  Xavier init, cost C0 with the project's `cost_grad_`, fused Adam lr 2e-3, batch 512,
+  --epochs epochs, no L2), per gravity too; (d) Pearson correlation of the pooled force
+  components with the pooled components of -grad p, the central difference of the variant's
+  pressure grid (3x3 feature; outside = 0), on all test cells and on interior ones (no solid
+  cell in the 5x5 neighbourhood). Oracle references that know the gravity multiplier and
+  direction: the mean training force per (gravity, rotation), and that times the cell's
+  bilinear weight sum. Two variants are retrained with two more seeds (MLP spread).
 
 Transfers (pressure grids): thesis = kernel-splat density -> bilinear -> clamped Tait EOS ->
 kernel splat of p V0 (GridWorkspace.pseudo_pressure_grid); actual = kernel splat of the WCSPH
 particle pressures (thesis 5.3, reference only: needs neighbours); b2k = quadratic B-spline
 density and interpolation, kernel pressure splat; b2 / b3 = quadratic / cubic B-spline for all
 three transfers (nnsph.grid.bspline); b2w = b2 plus the WCSPH boundary particles (one per
-solid cell centre, mass m) in the density grid. B-spline rest density m / dx^2.
+solid cell centre, mass m) in the density grid; b2wp = b2w plus those wall particles in the
+pressure grid with the Shepard mean of the nearby fluid pseudo pressures (`wall_pressure`);
+b3wp = the same with cubic B-splines; b2wg = the clamped EOS applied to the b2w density grid
+itself, p_c = max(0, p0 ((rho_c / rho_rest)^7 - 1)), no per-particle step.
+B-spline rest density m / dx^2.
 
-Extra features: rho = the transfer's density grid as rho / rho_rest - 1; count = fluid
+Extra features: rho = the transfer's density grid as rho / rho_rest - 1; wsum = sum of the
+particles' reverse-bilinear weights per cell (the targets' own transfer); count = fluid
 particles per cell; offset = mean particle offset from the cell centre / dx (2 per cell).
 Normalisations: max = thesis (pressure / max pressure, others / max, targets / max |f|);
 std = per-feature standardisation, targets standardised per component; rgh = pressure / (rho0
 g H), targets / (m g) (g = |g| of the x1 scene, H = fluid height); log = log1p(p / (rho0 g H))
-then std.
+then std; local = per-sample scale s = RMS of the pressure block + rho0 g dx: pressure
+features / s plus a log(s / (rho0 g dx)) feature, targets / (s dx), then std (a pressure
+field scaled by k gives k times the force, so all gravities look alike and weigh alike).
 
 Also measured: grid and particle density of a perfect lattice (one particle per cell) over 100
 offsets to the cells, kernel splat vs B-spline, and the implied spurious pseudo pressure
@@ -46,7 +58,7 @@ p0 ((rho / rho0)^7 - 1) in kPa; per-particle pseudo pressure vs WCSPH pressure p
         [--out validation/results]
 
 Writes OUT/feature_ablation.json and OUT/feature_ablation.md (atomically) and prints the table.
-Deterministic: fixed seeds, Numba and torch on one thread. About 3-5 minutes on 2 CPU cores.
+Deterministic: fixed seeds, Numba and torch on one thread. About 5 minutes on 2 (busy) CPU cores.
 """
 
 from __future__ import annotations
@@ -70,10 +82,11 @@ from nnsph.grid.bspline import (
     rest_density_bspline,
 )
 from nnsph.grid.features import GridWorkspace, flag_grid, pseudo_pressure, rotate_grid, rotate_vectors
+from nnsph.grid.transfer import particles_to_grid
 from nnsph.scene.config import load_scene
 from nnsph.sph.solver import SPHParams
 
-TRANSFERS = ("thesis", "actual", "b2k", "b2", "b3", "b2w")
+TRANSFERS = ("thesis", "actual", "b2k", "b2", "b3", "b2w", "b2wp", "b3wp")
 
 # name, transfer, radius of p/flag blocks, extras [(kind, radius)], normalisation, sample set, note
 VARIANTS = [
@@ -82,23 +95,39 @@ VARIANTS = [
     ("thesis, std", "thesis", 1, [], "std", "common", "per-feature standardisation"),
     ("thesis, rgh", "thesis", 1, [], "rgh", "common", "p / (rho0 g H), f / (m g)"),
     ("thesis, log", "thesis", 1, [], "log", "common", "log1p(p / rho0 g H), then std"),
+    ("thesis, local", "thesis", 1, [], "local", "common", "per-sample pressure scale (RMS of the 3x3 + rho0 g dx)"),
     ("actual p (ref.)", "actual", 1, [], "std", "common", "WCSPH particle pressures, kernel splat (thesis 5.3; needs neighbours)"),
+    ("actual p (ref.), local", "actual", 1, [], "local", "common", "reference with local normalisation"),
     ("b2k", "b2k", 1, [], "std", "common", "quadratic B-spline density + interpolation, kernel pressure splat"),
     ("b2", "b2", 1, [], "std", "common", "quadratic B-spline for all transfers"),
     ("b3", "b3", 1, [], "std", "common", "cubic B-spline for all transfers"),
     ("b2w", "b2w", 1, [], "std", "common", "b2 + wall particles in the density grid"),
-    ("b2w, max", "b2w", 1, [], "max", "common", "b2w with thesis max-normalisation"),
-    ("b2w, log", "b2w", 1, [], "log", "common", "b2w with log pressure"),
-    ("thesis + rho + count + offset", "thesis", 1, [("rho", 1), ("count", 1), ("offset", 1)], "std", "common",
-     "thesis transfers, extra 3x3 features"),
-    ("b2w + rho", "b2w", 1, [("rho", 1)], "std", "common", "+ 3x3 B-spline density grid"),
-    ("b2w + count", "b2w", 1, [("count", 1)], "std", "common", "+ 3x3 particle counts"),
-    ("b2w + count + offset", "b2w", 1, [("count", 1), ("offset", 1)], "std", "common", "+ 3x3 counts and mean offsets"),
-    ("b2w 5x5", "b2w", 2, [], "std", "common", "5x5 pressure + flags"),
-    ("b2w 5x5 + rho 5x5", "b2w", 2, [("rho", 2)], "std", "common", "5x5 pressure, flags, density"),
-    ("b2w 5x5 + rho + count + offset", "b2w", 2, [("rho", 2), ("count", 1), ("offset", 1)], "std", "common",
-     "everything"),
+    ("b2wp", "b2wp", 1, [], "std", "common", "b2w + wall particles with extrapolated pressure in the pressure grid"),
+    ("b3wp", "b3wp", 1, [], "std", "common", "cubic b2wp"),
+    ("b2wg", "b2wg", 1, [], "std", "common", "EOS applied to the B-spline density grid (walls included)"),
+    ("thesis + rho + wsum + count + offset", "thesis", 1, [("rho", 1), ("wsum", 1), ("count", 1), ("offset", 1)],
+     "std", "common", "thesis transfers, extra 3x3 features"),
+    ("b2wp + rho", "b2wp", 1, [("rho", 1)], "std", "common", "+ 3x3 B-spline density grid"),
+    ("b2wp + count + offset", "b2wp", 1, [("count", 1), ("offset", 1)], "std", "common", "+ 3x3 counts and mean offsets"),
+    ("b2wp 5x5", "b2wp", 2, [], "std", "common", "5x5 pressure + flags"),
+    ("b2wp 5x5 + rho 5x5", "b2wp", 2, [("rho", 2)], "std", "common", "5x5 pressure, flags, density"),
+    ("thesis 5x5 + rho + wsum", "thesis", 2, [("rho", 2), ("wsum", 1)], "std", "common",
+     "thesis transfers; 5x5 p, flags, rho; 3x3 wsum"),
+    ("b2wp 5x5 + rho + wsum", "b2wp", 2, [("rho", 2), ("wsum", 1)], "std", "common", "5x5 p, flags, rho; 3x3 wsum"),
+    ("b3wp 5x5 + rho + wsum", "b3wp", 2, [("rho", 2), ("wsum", 1)], "std", "common", "cubic"),
+    ("b2wg 5x5 + rho + wsum", "b2wg", 2, [("rho", 2), ("wsum", 1)], "std", "common", "grid EOS"),
+    ("b2wp 5x5 + rho + wsum + count + offset", "b2wp", 2, [("rho", 2), ("wsum", 1), ("count", 1), ("offset", 1)],
+     "std", "common", "everything"),
+    ("thesis 5x5 + rho + wsum, local", "thesis", 2, [("rho", 2), ("wsum", 1)], "local", "common",
+     "thesis transfers, 5x5, local scale"),
+    ("b2wp 5x5 + rho + wsum, local", "b2wp", 2, [("rho", 2), ("wsum", 1)], "local", "common",
+     "5x5 p, flags, rho; 3x3 wsum; local scale"),
+    ("b3wp 5x5 + rho + wsum, local", "b3wp", 2, [("rho", 2), ("wsum", 1)], "local", "common",
+     "cubic, local scale"),
 ]
+
+
+SEED_CHECK = ("thesis, std", "b3wp 5x5 + rho + wsum", "b3wp 5x5 + rho + wsum, local")  # MLP retrained with 2 more seeds
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -208,9 +237,9 @@ def build_grids(sims, P: SPHParams, p0: float):
     ws = GridWorkspace(shape, dx, n=n)
     scratch = make_scratch(shape)
     rest_b = rest_density_bspline(P.m, dx)
-    G = {k: [] for k in ("force", "count", "offset", *[f"p_{t}" for t in TRANSFERS],
+    G = {k: [] for k in ("force", "count", "offset", "wsum", *[f"p_{t}" for t in TRANSFERS],
                          *[f"rho_{t}" for t in TRANSFERS])}
-    pcmp = {t: {"sq": 0.0, "n": 0, "pairs": []} for t in TRANSFERS if t != "actual"}
+    pcmp = {t: {"sq": 0.0, "n": 0, "pairs": []} for t in TRANSFERS if t not in ("actual", "b2wp")}
     meta_g, meta_f = [], []
     tmp_p = np.empty(n)
     for s in sims:
@@ -219,6 +248,9 @@ def build_grids(sims, P: SPHParams, p0: float):
             meta_g.append(s["gravity"])
             meta_f.append(fr)
             G["force"].append(ws.forces_to_grid(x, f).copy())
+            wsum = np.zeros(shape)
+            particles_to_grid(x, np.ones(n), dx, wsum, scratch)
+            G["wsum"].append(wsum)
             # counts and mean offsets
             ci = np.clip(np.floor(x[:, 0] / dx).astype(np.int64), 0, nx - 1)
             cj = np.clip(np.floor(x[:, 1] / dx).astype(np.int64), 0, ny - 1)
@@ -245,12 +277,14 @@ def build_grids(sims, P: SPHParams, p0: float):
             pp["b2k"] = tmp_p.copy()
             G["p_b2k"].append(ws.pressure_grid(x, tmp_p).copy())
             G["rho_b2k"].append(rho_g / rest_b - 1.0)
-            for t, order, extra in (("b2", 2, None), ("b3", 3, None), ("b2w", 2, xb)):
+            for t, order, extra, wp in (("b2", 2, None, False), ("b3", 3, None, False), ("b2w", 2, xb, False),
+                                        ("b2wp", 2, xb, True), ("b3wp", 3, xb, True)):
                 pg, rg, _, ppp = pseudo_pressure_grid_bspline(x, P.m, rest_b, p0, P.gamma, dx, shape, order,
-                                                              scratch, x_extra=extra, m_extra=P.mb)
+                                                              scratch, x_extra=extra, m_extra=P.mb, wall_pressure=wp)
                 G[f"p_{t}"].append(pg)
                 G[f"rho_{t}"].append(rg / rest_b - 1.0)
-                pp[t] = ppp
+                if t in pcmp:
+                    pp[t] = ppp
             for t, v in pp.items():
                 d = v - p
                 pcmp[t]["sq"] += float(d @ d)
@@ -258,6 +292,10 @@ def build_grids(sims, P: SPHParams, p0: float):
                 if fr % 3 == 0:
                     pcmp[t]["pairs"].append((s["gravity"], v.copy(), p.copy()))
     grids = {k: np.stack(v) for k, v in G.items()}
+    # EOS on the B-spline density grid itself (walls in the density): partition of unity makes
+    # the cell density a local mass / area, so the objection of thesis Figure 4.3 does not apply
+    grids["p_b2wg"] = np.maximum(p0 * ((1.0 + grids["rho_b2w"]) ** P.gamma - 1.0), 0.0)
+    grids["rho_b2wg"] = grids["rho_b2w"]
     grids["flags"] = flag_grid(scene.solid_mask())
     pstats = {}
     for t, d in pcmp.items():
@@ -399,25 +437,30 @@ def linear_fit(X, Y, Xt):
                       for a in range(0, len(Xt), 65536)])
 
 
-def train_mlp(X, Y, Xt, epochs, seed, batch=256, lr=1e-3):
-    """Thesis network 3 x 20 tanh (Xavier), Adam, MSE on the given (normalised) arrays."""
+def train_mlp(X, Y, Xt, epochs, seed, batch=512, lr=2e-3):
+    """Thesis network 3 x 20 tanh (Xavier), Adam, cost C0 = |y - y^|^2 / 2 (batch mean) on the
+    given (normalised) arrays; the project's hand-written gradient (`cost_grad_`) + fused Adam."""
     import torch
 
-    from nnsph.nn.model import MLP, xavier_init_
+    from nnsph.nn.model import MLP, cost_grad_, xavier_init_
 
     gen = torch.Generator().manual_seed(seed)
     net = MLP(X.shape[1])
     xavier_init_(net, gen)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    Xs, Ys = torch.from_numpy(np.ascontiguousarray(X, np.float32)), torch.from_numpy(np.ascontiguousarray(Y, np.float32))
+    params = list(net.parameters())
+    for q in params:
+        q.grad = torch.zeros_like(q)
+    grads = [q.grad for q in params]
+    opt = torch.optim.Adam(params, lr=lr, fused=True)
+    Xs = torch.from_numpy(np.ascontiguousarray(X, np.float32))
+    Ys = torch.from_numpy(np.ascontiguousarray(Y, np.float32))
     n = len(Xs)
     for _ in range(epochs):
         perm = torch.randperm(n, generator=gen)
         for a in range(0, n, batch):
             idx = perm[a:a + batch]
-            opt.zero_grad(set_to_none=True)
-            loss = (net(Xs[idx]) - Ys[idx]).square().sum(1).mean() * 0.5
-            loss.backward()
+            with torch.no_grad():
+                cost_grad_(net, Xs[idx], Ys[idx], grads)
             opt.step()
     with torch.no_grad():
         return net(torch.from_numpy(np.ascontiguousarray(Xt, np.float32))).numpy().astype(np.float64)
@@ -425,44 +468,60 @@ def train_mlp(X, Y, Xt, epochs, seed, batch=256, lr=1e-3):
 
 def normalise(kind, blocks, X, Xt, Y, consts):
     """Apply normalisation `kind` to features (column groups `blocks`: list of (type, ncols))
-    and targets; returns X, Xt, Yn and a function mapping normalised predictions back."""
+    and targets; returns X, Xt (float32), Yn and back(Pn) mapping normalised test predictions
+    to forces. Statistics come from the training set only."""
     X, Xt = X.astype(np.float64), Xt.astype(np.float64)
     groups, c = [], 0
     for t, w in blocks:
         groups.append((t, slice(c, c + w)))
         c += w
+    psl = groups[0][1]  # the pressure block comes first
+    scale_t = None
     if kind == "log":
-        for t, sl in groups:
-            if t == "p":
-                X[:, sl] = np.log1p(np.maximum(X[:, sl], 0.0) / consts["p_scale"])
-                Xt[:, sl] = np.log1p(np.maximum(Xt[:, sl], 0.0) / consts["p_scale"])
+        for A in (X, Xt):
+            A[:, psl] = np.log1p(np.maximum(A[:, psl], 0.0) / consts["p_scale"])
+        kind = "std"
+    if kind == "local":
+        # per-sample pressure scale s = RMS of the pressure block + rho0 g dx: forces of
+        # pressure origin scale with s, so gravity x1 and x15 samples look alike
+        def scale(A):
+            return np.sqrt(np.mean(A[:, psl] ** 2, 1)) + consts["p_floor"]
+
+        s_tr, scale_t = scale(X), scale(Xt)
+        X[:, psl] /= s_tr[:, None]
+        Xt[:, psl] /= scale_t[:, None]
+        X = np.hstack([X, np.log(s_tr / consts["p_floor"])[:, None]])
+        Xt = np.hstack([Xt, np.log(scale_t / consts["p_floor"])[:, None]])
+        Y = Y / (s_tr[:, None] * consts["dx"])
         kind = "std"
     if kind == "std":
         mu, sd = X.mean(0), X.std(0)
         sd[sd == 0] = 1.0
         ym, ys = Y.mean(0), Y.std(0)
-        return (((X - mu) / sd).astype(np.float32), ((Xt - mu) / sd).astype(np.float32), (Y - ym) / ys,
-                lambda P: P * ys + ym)
+        if scale_t is None:
+            def back(Pn):
+                return Pn * ys + ym
+        else:
+            def back(Pn):
+                return (Pn * ys + ym) * scale_t[:, None] * consts["dx"]
+        return ((X - mu) / sd).astype(np.float32), ((Xt - mu) / sd).astype(np.float32), (Y - ym) / ys, back
     for t, sl in groups:
         if t == "flag" or t == "offset":
             continue
         if kind == "rgh" and t == "p":
-            s = consts["p_scale"]
+            sc = consts["p_scale"]
         else:
-            s = np.abs(X[:, sl]).max() or 1.0
-        X[:, sl] /= s
-        Xt[:, sl] /= s
-    if kind == "rgh":
-        fs = consts["f_scale"]
-    else:
-        fs = float(np.sqrt((Y**2).sum(1)).max()) or 1.0
-    return X.astype(np.float32), Xt.astype(np.float32), Y / fs, lambda P: P * fs
+            sc = np.abs(X[:, sl]).max() or 1.0
+        X[:, sl] /= sc
+        Xt[:, sl] /= sc
+    fs = consts["f_scale"] if kind == "rgh" else (float(np.sqrt((Y**2).sum(1)).max()) or 1.0)
+    return X.astype(np.float32), Xt.astype(np.float32), Y / fs, lambda Pn: Pn * fs
 
 
 # ----------------------------------------------------------------------------- main
 
 
-def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=5, split="time", max_train=300_000, max_test=250_000,
+def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=6, split="time", max_train=200_000, max_test=150_000,
         seed=0, only=None, log=print):
     import torch
 
@@ -475,7 +534,7 @@ def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=5, split="time", max_train
     p0 = base.stiffness()
     g0 = float(np.hypot(*base.physics.gravity))
     H = base.fluid_height()
-    consts = {"p_scale": P.rho0 * g0 * H, "f_scale": P.m * g0}
+    consts = {"p_scale": P.rho0 * g0 * H, "f_scale": P.m * g0, "p_floor": P.rho0 * g0 * P.dx, "dx": P.dx}
 
     lat = lattice_spread(P, p0)
     log(f"lattice done ({time.perf_counter() - t_start:.0f} s)")
@@ -511,6 +570,28 @@ def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=5, split="time", max_train
             sets[part] = (Gatherer(s[idx], k[idx], i[idx], j[idx]), total)
         sample_sets[mname] = sets
 
+    # oracle references (they know the gravity multiplier and direction, which the model does not)
+    tr, _ = sample_sets["common"]["train"]
+    te, _ = sample_sets["common"]["test"]
+    Y, Yt = tr.vec(grids["force"]), te.vec(grids["force"])
+    w_tr = grids["wsum"][tr.s, tr.i, tr.j]
+    w_te = grids["wsum"][te.s, te.i, te.j]
+    key_tr, key_te = mg[tr.s] * 4 + tr.k, mg[te.s] * 4 + te.k
+    P_const, P_w = np.zeros_like(Yt), np.zeros_like(Yt)
+    for key in np.unique(key_te):
+        a, b = key_tr == key, key_te == key
+        P_const[b] = Y[a].mean(0)
+        P_w[b] = w_te[b, None] * (Y[a].sum(0) / w_tr[a].sum())
+    oracles = {}
+    for nm, pr in (("const per (gravity, rotation)", P_const), ("wsum x const per (gravity, rotation)", P_w)):
+        o = {"rel_l1": rel_l1(Yt, pr)}
+        for g in gravities:
+            sel = mg[te.s] == g
+            o[f"x{g:g}"] = rel_l1(Yt[sel], pr[sel])
+        oracles[nm] = o
+    log("oracles: " + ", ".join(f"{k} {v['rel_l1']:.3f}" for k, v in oracles.items()))
+    interior = {m: (sample_sets[m]["test"][0].block(grids["flags"], 2) == 1).all(1) for m in sample_sets}
+
     results = []
     for name, transfer, R, extras, norm, mname, note in VARIANTS:
         if only and name not in only:
@@ -534,24 +615,33 @@ def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=5, split="time", max_train
         Y = tr.vec(grids["force"])
         Yt = te.vec(grids["force"])
         Xn, Xtn, Yn, back = normalise(norm, blocks, feats["train"], feats["test"], Y, consts)
-        pred_lin = linear_fit(Xn if norm == "log" else feats["train"], Y, Xtn if norm == "log" else feats["test"])
+        pred_lin = back(linear_fit(Xn, Yn, Xtn))
         pred_mlp = back(train_mlp(Xn, Yn, Xtn, epochs, seed))
+        seeds = {}
+        if name in SEED_CHECK:
+            seeds = {str(seed): rel_l1(Yt, pred_mlp)}
+            for sd in (seed + 1, seed + 2):
+                seeds[str(sd)] = rel_l1(Yt, back(train_mlp(Xn, Yn, Xtn, epochs, sd)))
         grad = te.grad(grids[f"p_{transfer}"])
         gte = mg[te.s]
         row = {"variant": name, "transfer": transfer, "neighbourhood": f"{2 * R + 1}x{2 * R + 1}",
                "extras": [f"{kd} {2 * r + 1}x{2 * r + 1}" for kd, r in extras], "normalisation": norm,
-               "samples": mname, "note": note, "n_features": int(feats["train"].shape[1]),
+               "samples": mname, "note": note, "n_features": int(Xn.shape[1]),
                "n_train": int(len(Y)), "n_train_available": int(n_tr), "n_test": int(len(Yt)),
                "n_test_available": int(n_te),
                "rel_l1_zero": rel_l1(Yt, 0.0 * Yt), "rel_l1_linear": rel_l1(Yt, pred_lin),
-               "rel_l1_mlp": rel_l1(Yt, pred_mlp), "corr_force_gradp": pearson(Yt, grad), "per_gravity": {}}
+               "rel_l1_mlp": rel_l1(Yt, pred_mlp), "corr_force_gradp": pearson(Yt, grad),
+               "corr_force_gradp_interior": pearson(Yt[interior[mname]], grad[interior[mname]]),
+               "n_test_interior": int(interior[mname].sum()), "mlp_seeds": seeds, "per_gravity": {}}
         for g in gravities:
             sel = gte == g
             if sel.any():
                 row["per_gravity"][f"x{g:g}"] = {
                     "n_test": int(sel.sum()), "rel_l1_linear": rel_l1(Yt[sel], pred_lin[sel]),
                     "rel_l1_mlp": rel_l1(Yt[sel], pred_mlp[sel]), "corr_force_gradp": pearson(Yt[sel], grad[sel]),
+                    "corr_force_gradp_interior": pearson(Yt[sel & interior[mname]], grad[sel & interior[mname]]),
                     "mean_abs_force": float(np.abs(Yt[sel]).mean())}
+        row["rel_l1_mlp_mean_over_gravities"] = float(np.mean([q["rel_l1_mlp"] for q in row["per_gravity"].values()]))
         row["seconds"] = time.perf_counter() - t0
         results.append(row)
         log(f"  {name:34s} lin {row['rel_l1_linear']:.3f}  mlp {row['rel_l1_mlp']:.3f}  "
@@ -562,12 +652,13 @@ def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=5, split="time", max_train
                    "rotations": [0, 90, 180, 270], "split": split,
                    "split_rule": ("time: frames < 0.7 F train, frames >= 0.75 F test, per simulation" if split == "time"
                                   else "gravity: x5 simulation held out, x1 and x15 train"),
-                   "max_train": max_train, "max_test": max_test, "epochs": epochs, "batch": 256, "lr": 1e-3,
-                   "mlp": "3 x 20 tanh, Xavier, Adam", "seed": seed, "p0": p0, "rho0": P.rho0, "m": P.m,
+                   "max_train": max_train, "max_test": max_test, "epochs": epochs, "batch": 512, "lr": 2e-3,
+                   "mlp": "3 x 20 tanh, Xavier, fused Adam, no L2", "seed": seed, "p0": p0, "rho0": P.rho0, "m": P.m,
                    "gamma": P.gamma, "rho0_g_H": consts["p_scale"], "m_g": consts["f_scale"],
                    "rel_l1": "sum_s sum_k |f_sk - f^_sk| / sum_s sum_k |f_sk| over held-out samples",
-                   "corr": "Pearson r of pooled force components vs pooled -grad p components (central differences)"},
-        "lattice": lat, "particle_pressure_vs_wcsph": pstats, "variants": results,
+                   "corr": "Pearson r of pooled force components vs pooled -grad p components (central differences)",
+                   "interior": "test cells whose 5x5 neighbourhood has no solid cell"},
+        "lattice": lat, "particle_pressure_vs_wcsph": pstats, "oracles": oracles, "variants": results,
         "seconds": time.perf_counter() - t_start,
     }
 
@@ -579,19 +670,27 @@ def markdown(r: dict) -> str:
          f"resting_fluid x gravity {{{', '.join(f'{g:g}' for g in c['gravity_multipliers'])}}}, {c['frames']} frames "
          f"at 30 fps each, rotations 0/90/180/270; split: {c['split_rule']}; train <= {c['max_train']}, "
          f"test <= {c['max_test']} samples; MLP {c['mlp']}, {c['epochs']} epochs, batch {c['batch']}, lr {c['lr']}.",
-         f"rel. L1 = {c['rel_l1']} (zero prediction = 1). corr = {c['corr']}.", "",
+         f"rel. L1 = {c['rel_l1']} (zero prediction = 1); MLP mean(g) = mean of the per-gravity MLP values. "
+         f"corr = {c['corr']}; interior: {c['interior']}.", "",
          "| variant | n_in | norm | zero | linear | MLP | " + " | ".join(f"MLP {g}" for g in gs)
-         + f" | lin {gs[0]} | corr | corr {gs[0]} |",
-         "|---|---:|---|---:|---:|---:|" + "---:|" * len(gs) + "---:|---:|---:|"]
+         + f" | MLP mean(g) | lin {gs[0]} | corr | corr {gs[0]} | corr interior |",
+         "|---|---:|---|---:|---:|---:|" + "---:|" * len(gs) + "---:|---:|---:|---:|---:|"]
     for v in r["variants"]:
         pg = v["per_gravity"]
         g1 = pg.get(gs[0])
         cells = [v["variant"], str(v["n_features"]), v["normalisation"], f"{v['rel_l1_zero']:.3f}",
                  f"{v['rel_l1_linear']:.3f}", f"{v['rel_l1_mlp']:.3f}",
                  *[f"{pg[g]['rel_l1_mlp']:.3f}" if g in pg else "-" for g in gs],
+                 f"{v['rel_l1_mlp_mean_over_gravities']:.3f}",
                  f"{g1['rel_l1_linear']:.3f}" if g1 else "-", f"{v['corr_force_gradp']:.3f}",
-                 f"{g1['corr_force_gradp']:.3f}" if g1 else "-"]
+                 f"{g1['corr_force_gradp']:.3f}" if g1 else "-", f"{v['corr_force_gradp_interior']:.3f}"]
         L.append("| " + " | ".join(cells) + " |")
+    for v in r["variants"]:
+        if v["mlp_seeds"]:
+            L.append(f"\nMLP seed check, {v['variant']}: " + ", ".join(f"seed {k} {x:.3f}" for k, x in v["mlp_seeds"].items()))
+    L += ["", "Oracle references (know the gravity multiplier and direction; rel. L1 on the common test cells): "
+          + "; ".join(f"{k}: {v['rel_l1']:.3f} (" + ", ".join(f"{g} {v[g]:.3f}" for g in gs if g in v) + ")"
+                      for k, v in r["oracles"].items())]
     lat = r["lattice"]
     L += ["", f"Perfect lattice (one particle per cell), {lat['offsets_per_axis']}^2 offsets to the cells, "
           f"interior; densities / rest density; spurious pseudo pressure p0 ((rho/rho0)^7 - 1), p0 = "
@@ -623,10 +722,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=90)
     ap.add_argument("--gravities", type=float, nargs="+", default=[1.0, 5.0, 15.0])
-    ap.add_argument("--epochs", type=int, default=5)
+    ap.add_argument("--epochs", type=int, default=6)
     ap.add_argument("--split", choices=("time", "gravity"), default="time")
-    ap.add_argument("--max-train", type=int, default=300_000)
-    ap.add_argument("--max-test", type=int, default=250_000)
+    ap.add_argument("--max-train", type=int, default=200_000)
+    ap.add_argument("--max-test", type=int, default=150_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", help="run only these variants (names as in the table)")
     ap.add_argument("--out", default="validation/results")

@@ -75,7 +75,10 @@ def _pressure_model(solver: str, model: Optional[Path], scene):
             from nnsph.neural.pressure import neural_pressure_model
         except ImportError:
             fail("the neural solver is not available in this build")
-        return neural_pressure_model(scene, model)
+        try:
+            return neural_pressure_model(scene, model)
+        except ValueError as err:  # ModelFileError, ModelSpecError: readable, no traceback
+            fail(str(err))
     fail(f"--solver must be wcsph or neural, got {solver!r}")
 
 

@@ -77,7 +77,7 @@ def print_bench(console: Console, r: dict) -> None:
     th = r["thesis"]
     t = Table("WCSPH", "ms", "thesis", "model" if r["solver"] == "neural" else r["solver"], "ms", "thesis",
               title=f"{r['scene']}: {r['n_fluid']} fluid particles, grid {r['grid'][0]}x{r['grid'][1]}, "
-                    f"{r['threads']} thread(s), ms per step")
+                    f"{r['threads']} thread(s), ms per step ({r['clock']} time)")
     wc = [(k, v) for k, v in r["wcsph"].items() if k != "overall"]
     nn = [(k, v) for k, v in r["neural"].items() if k != "overall"]
     for k in range(max(len(wc), len(nn))):
@@ -108,6 +108,7 @@ def bench_command(
     set_: Annotated[list[str], typer.Option("--set", help="Override a scene key.")] = [],
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="Numba threads (default: auto).")] = None,
     backend: Annotated[str, typer.Option("--backend", help="MLP forward pass: numba | torch.")] = "numba",
+    clock: Annotated[Optional[str], typer.Option("--clock", help="process (CPU time, as the thesis; default with 1 thread) | wall.")] = None,
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Also write the result as JSON.")] = None,
 ) -> None:
     """Per-operation timings of WCSPH and the neural pressure force (thesis Table 6.1)."""
@@ -118,9 +119,11 @@ def bench_command(
     console = Console(soft_wrap=True, width=max(Console().width, 110))  # the table needs ~100 columns
     if backend not in BACKENDS:
         raise typer.BadParameter(f"expected one of {', '.join(BACKENDS)}, got {backend!r}", param_hint="--backend")
+    if clock not in (None, "process", "wall"):
+        raise typer.BadParameter(f"expected process or wall, got {clock!r}", param_hint="--clock")
     sc = _load_scene(console, scene, set_)
     try:
-        result = bench(sc, model, steps=steps, warmup=warmup, threads=threads, backend=backend)
+        result = bench(sc, model, steps=steps, warmup=warmup, threads=threads, backend=backend, clock=clock)
     except (ModelFileError, ModelSpecError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(2) from None

@@ -37,8 +37,6 @@ def train_command(
     progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
 ) -> None:
     """Train the per-cell pressure-force network (thesis 4.2-4.3) and write OUT/model.pt."""
-    import torch
-
     from nnsph.data.dataset import DatasetError
     from nnsph.nn.modelfile import ModelFileError
     from nnsph.nn.train import TrainConfig, TrainError, read_checkpoint_config, train

@@ -199,7 +199,7 @@ def rest_density_bspline(m: float, dx: float) -> float:
 
 
 def pseudo_pressure_grid_bspline(x, m, rho0, p0, gamma, dx, shape, order=2, scratch=None,
-                                 x_extra=None, m_extra=None):
+                                 x_extra=None, m_extra=None, wall_pressure=False, min_weight=0.05):
     """Pseudo-pressure pipeline of thesis 4.1.2 with B-spline transfers throughout.
 
     density grid (`density_bspline`) -> density at the particles (`interp_bspline`) ->
@@ -208,7 +208,12 @@ def pseudo_pressure_grid_bspline(x, m, rho0, p0, gamma, dx, shape, order=2, scra
 
     x [n, 2] fluid positions; m mass (scalar or [n]); shape (nx, ny). Optional x_extra
     [nb, 2], m_extra: extra mass (e.g. the WCSPH boundary particles at the solid cell centres)
-    added to the density grid only, so fluid next to a wall sees a full neighbourhood.
+    added to the density grid, so fluid next to a wall sees a full neighbourhood. With
+    wall_pressure=True the extra particles also enter the pressure grid, each with the
+    Shepard mean of the fluid pressures around it, p_w = sum_j p_j w_c / sum_j w_c read off
+    the grid at x_w (a grid version of the boundary pressure extrapolation of Adami, Hu &
+    Adams 2012, without its hydrostatic term; 0 where the fluid weight is below min_weight),
+    so the pressure grid does not drop to zero at walls.
     Returns (p_grid (nx, ny), rho_grid (nx, ny), rho_particles [n], p_particles [n]).
     """
     if scratch is None:
@@ -226,4 +231,16 @@ def pseudo_pressure_grid_bspline(x, m, rho0, p0, gamma, dx, shape, order=2, scra
     pseudo_pressure(rho_p, float(rho0), float(p0), float(gamma), p_p)
     p_grid = np.zeros(shape)
     splat_bspline(x, p_p, dx, p_grid, scratch, order)
+    if wall_pressure and x_extra is not None and len(x_extra):
+        xw = np.ascontiguousarray(x_extra, dtype=np.float64)
+        wsum = np.zeros(shape)
+        splat_bspline(x, np.ones(x.shape[0]), dx, wsum, scratch, order)
+        num = np.empty(xw.shape[0])
+        den = np.empty(xw.shape[0])
+        interp_bspline(p_grid, dx, xw, num, order)
+        interp_bspline(wsum, dx, xw, den, order)
+        p_w = np.where(den > min_weight, num / np.maximum(den, min_weight), 0.0)
+        wall = np.zeros(shape)
+        splat_bspline(xw, p_w, dx, wall, scratch, order)
+        p_grid += wall
     return p_grid, rho_grid, rho_p, p_p

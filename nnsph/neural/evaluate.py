@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -108,7 +109,7 @@ def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None 
     P = SPHParams.from_scene(scene)
     report = evaluate_pair(ref.trajectory, res.trajectory, P.rho0, P.h, P.m, solid=scene.solid_mask(),
                            cell_size=scene.dx)
-    files += plot_series(report, out)
+    files += plot_series(report, out, labels=("WCSPH", pressure_model.name))
     n = ref.trajectory.n_frames
     every = STRIP_EVERY if n > STRIP_EVERY * (STRIP_PANELS - 1) else max(1, math.ceil((n - 1) / (STRIP_PANELS - 1)))
     files.append(render_strip_pair(ref.trajectory, res.trajectory, out / "strip_pair.png", every=every,
@@ -137,29 +138,74 @@ def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None 
 # ---------------------------------------------------------------- bench
 
 
-def _timed_run(scene: Scene, pressure_model, steps: int, warmup: int) -> tuple[dict, int, str]:
-    """(per-step ms by timer section, steps timed, status) of `steps` steps after `warmup`."""
-    timers = Timers(enabled=True)
-    sim = make_simulation(scene, pressure_model, timers=timers)
-    status = "ok"
-    try:
-        for _ in range(warmup):  # compiles, and lets the column start moving
-            sim.step()
-        timers.total.clear()
-        timers.steps = 0
-        for _ in range(steps):
-            sim.step()
-    except SimulationError as err:
-        status = str(err)
-    return timers.per_step_ms(), timers.steps, status
+class _ProcessSection:
+    __slots__ = ("t", "name", "t0")
+
+    def __init__(self, t: Timers, name: str):
+        self.t, self.name = t, name
+
+    def __enter__(self):
+        self.t0 = time.process_time()
+
+    def __exit__(self, *exc):
+        self.t.total[self.name] = self.t.total.get(self.name, 0.0) + time.process_time() - self.t0
+
+
+class ProcessTimers(Timers):
+    """`Timers` on this process's CPU clock, as Table 6.1 ("Python's process time"): other
+    processes on a busy machine do not count. With several threads it sums their CPU time."""
+
+    def section(self, name: str):
+        return _ProcessSection(self, name)
+
+
+def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk: int, clock: str) -> dict:
+    """{name: (per-step ms by timer section, steps timed, status)} for each pressure model.
+
+    The simulations advance in turns of `chunk` steps so that they share the machine's load;
+    each section's time is the median over the turns of its per-step mean.
+    """
+    timer_cls = ProcessTimers if clock == "process" else Timers
+    sims = {k: make_simulation(scene, m, timers=timer_cls(enabled=True)) for k, m in models.items()}
+    status = {k: "ok" for k in sims}
+    samples: dict[str, list[dict]] = {k: [] for k in sims}
+    timed = dict.fromkeys(sims, 0)
+
+    def advance(k, n):
+        try:
+            for _ in range(n):
+                sims[k].step()
+        except SimulationError as err:
+            status[k] = str(err)
+
+    for k in sims:  # compiles, and lets the column start moving
+        advance(k, warmup)
+    for start in range(0, steps, chunk):
+        for k, sim in sims.items():
+            if status[k] != "ok":
+                continue
+            sim.timers.total.clear()
+            sim.timers.steps = 0
+            advance(k, min(chunk, steps - start))
+            if sim.timers.steps:
+                samples[k].append(sim.timers.per_step_ms())
+                timed[k] += sim.timers.steps
+    out = {}
+    for k, rows in samples.items():
+        names = {name for row in rows for name in row}
+        ms = {name: float(np.median([row.get(name, 0.0) for row in rows])) for name in names}
+        out[k] = (ms, timed[k], status[k])
+    return out
 
 
 def bench(scene: Scene, model=None, steps: int = 200, warmup: int = 20, threads: int | None = None,
-          backend: str = "numba") -> dict:
+          backend: str = "numba", chunk: int = 10, clock: str | None = None) -> dict:
     """Table 6.1 for `scene`: ms per step of every pressure-force operation of WCSPH and of the
     neural model (`model` as in `evaluate`), both run here from the same initial state.
 
-    Returns {"scene", "n_fluid", "grid", "threads", "backend", "steps", "active_cells_mean",
+    The two runs alternate in turns of `chunk` steps (`_interleaved_runs`); clock "process"
+    (CPU time, the thesis's measure; default with one thread) or "wall" (default otherwise).
+    Returns {"scene", "n_fluid", "grid", "threads", "backend", "clock", "steps", "active_cells_mean",
     "wcsph": {op: ms, "overall"}, "neural": {op: ms, "overall"}, "shared": {"wcsph": {...},
     "neural": {...}}, "ratio" (neural / WCSPH overall), "thesis": {...}, "status": {...}}.
     Torch runs on one thread (its spinning pool would otherwise compete with Numba's).
@@ -174,12 +220,16 @@ def bench(scene: Scene, model=None, steps: int = 200, warmup: int = 20, threads:
     n_threads = set_threads(threads, n_fluid)
     torch_threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    clock = clock or ("process" if n_threads == 1 else "wall")
+    if clock not in ("process", "wall"):
+        raise ValueError(f"clock must be 'process' or 'wall', not {clock!r}")
     try:
         pressure_model = neural_pressure_model(scene, model, backend)
-        wc_ms, wc_steps, wc_status = _timed_run(scene, WCSPHPressure(fuse=False), steps, warmup)
-        nn_ms, nn_steps, nn_status = _timed_run(scene, pressure_model, steps, warmup)
+        runs = _interleaved_runs(scene, {"wcsph": WCSPHPressure(fuse=False), "neural": pressure_model},
+                                 steps, warmup, chunk, clock)
     finally:
         torch.set_num_threads(torch_threads)
+    (wc_ms, wc_steps, wc_status), (nn_ms, nn_steps, nn_status) = runs["wcsph"], runs["neural"]
     wcsph = {label: wc_ms.get(sec, 0.0) for label, sec in WCSPH_OPS}
     wcsph["overall"] = sum(wcsph.values())
     ops = ORACLE_OPS if pressure_model.name == "oracle" else NEURAL_OPS
@@ -187,7 +237,7 @@ def bench(scene: Scene, model=None, steps: int = 200, warmup: int = 20, threads:
     neural["overall"] = sum(neural.values())
     calls = getattr(pressure_model, "calls", 0)
     return {
-        "scene": scene.name, "n_fluid": n_fluid, "grid": list(scene.shape), "threads": n_threads,
+        "scene": scene.name, "n_fluid": n_fluid, "grid": list(scene.shape), "threads": n_threads, "clock": clock,
         "backend": backend if pressure_model.name == "neural" else None, "solver": pressure_model.name,
         "steps": {"wcsph": wc_steps, "neural": nn_steps}, "warmup": warmup,
         "active_cells_mean": pressure_model.active_total / calls if calls else None,

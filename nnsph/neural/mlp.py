@@ -12,8 +12,9 @@ so callers pass features as computed.
   vectorise without SVML (5x slower here). float32 like the torch weights.
 - `TorchMLP`: `torch.addmm` / `torch.tanh` with `out=` into preallocated activations.
 
-Measured on this 2-core CPU (1 thread, see `benchmarks/neural.py`): fused Numba ~0.3 us per row
-against torch's ~0.65 us at 700 rows and ~0.36 us at 5000 rows, so Numba is the default.
+Measured (1 thread, process time, `forward` alone on the 18-20-20-20-2 net; Xeon 2.1 GHz with AVX-512, torch 2.13 / oneDNN): fused Numba ~180-200 ns per row at every
+size, torch ~230-365 ns (300 rows: 0.061 vs 0.110 ms; 700: 0.144 vs 0.198; 5000: 0.89 vs 1.16;
+100k: 19.8 vs 33.3 ms), so Numba is the default. Both agree with `MLP.forward` to < 1e-6.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ A1, A3, A5, A7, A9, A11, A13 = map(_F, (4.89352455891786e-03, 6.37261928875436e-
 B0, B2, B4, B6 = map(_F, (4.89352518554385e-03, 2.26843463243900e-03, 1.18534705686654e-04, 1.19825839466702e-06))
 
 
-@njit(inline="always", fastmath=True, cache=True)
+@njit(inline="always", fastmath=True, error_model="numpy", cache=True)
 def tanh32(x):
     """tanh by a [13/6] rational approximation on [-7.9, 7.9] in float32 (vectorisable)."""
     x = min(max(x, -_CLAMP), _CLAMP)
@@ -45,10 +46,16 @@ def tanh32(x):
     return p / q
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+# error_model="numpy": IEEE division; Python's ZeroDivisionError check keeps tanh's p / q scalar (5x slower)
+@njit(parallel=True, fastmath=True, error_model="numpy", cache=True)
 def _forward(x, W, b, sizes, out, scratch):
     """out [m, sizes[-1]] = MLP(x [m, sizes[0]]); W [L, w, w] (layer l: W[l, k, o] for input k,
-    output o), b [L, w]; scratch [nchunks, 2, w, BLOCK], one chunk of row blocks per thread."""
+    output o), b [L, w]; scratch [nchunks, 2, w, BLOCK], one chunk of row blocks per thread.
+
+    The layer loops always run over the whole block (a short last block computes stale rows that
+    are never written out): the vector loops then never fall into their scalar remainder, which
+    is faster and makes a row's result independent of its position (bit for bit).
+    """
     m = x.shape[0]
     n_layers = sizes.shape[0] - 1
     nchunks, _, _, br = scratch.shape

@@ -172,7 +172,6 @@ class NeuralPressure:
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, method)
         self.flags = flag_grid(scene.solid_mask())
         self.mlp = make_forward(model.net, model.input_divisors.numpy(), backend, nx * ny)
-        self.backend = backend
         self.pred = np.zeros((nx * ny, 2), dtype=np.float32)
         self._row_hit = np.zeros((nx, ny), dtype=np.uint8)
         self._hit = np.zeros((nx, ny), dtype=np.uint8)
