@@ -44,6 +44,9 @@ class Scale:
 
 SCALES = {
     "full": Scale("full", None, 300, None, 300, True),
+    # the thesis's data and scenes, 100 epochs: the thesis's cost curves level off by ~150
+    # epochs, and 300 epochs of 4-5M samples take about an hour of two shared cores
+    "standard": Scale("standard", None, 100, None, 300, True),
     "quick": Scale("quick", 24, 4, 60, 50, False),
 }
 
@@ -100,8 +103,8 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
     if train_jobs:
         console.rule(f"training {len(train_jobs)} model(s)")
     for job, res in _parallel(_train_job, train_jobs, workers, console):
-        console.print(f"trained {job[1]}: {res['n_train']:,} samples, {res['seconds'] / 60:.1f} min, "
-                      f"test cost {res['test_cost']:.3e}")
+        console.print(f"trained {job[1]}: {res.get('n_train', 0):,} samples, {res.get('seconds', 0) / 60:.1f} min, "
+                      f"test cost {res.get('test_cost', float('nan')):.3e}")
     if eval_jobs:
         console.rule(f"evaluating {len(eval_jobs)} model/scene pair(s)")
     for job, res in _parallel(_eval_job, eval_jobs, workers, console):
@@ -122,6 +125,12 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
 def _train_job(ddir: str, mdir: str, tcfg, key: dict) -> dict:
     from nnsph.nn.train import train
 
+    old = _json(Path(mdir) / "stage.json")
+    if old and (Path(mdir) / "model.pt").exists() and _epochs_trained(Path(mdir)) >= tcfg.epochs:
+        # a finished, longer training of the same data (e.g. full scale) serves a shorter scale
+        info = {k: old[k] for k in ("seconds", "samples_per_s", "n_train", "n_test", "test_cost") if k in old}
+        _mark(Path(mdir), key, info)
+        return info
     res = train(ddir, mdir, tcfg, resume=True, show_progress=False)
     info = {"seconds": res.seconds, "samples_per_s": res.samples_per_s, "n_train": res.n_train,
             "n_test": res.n_test, "test_cost": res.test_cost}
@@ -242,8 +251,9 @@ def write_report(out: Path, sc: Scale) -> Path:
         st = _json(out / "models" / m / "stage.json")
         ns, tmin = THESIS_TRAINING[m]
         if meta and st:
+            epochs = _epochs_trained(out / "models" / m)
             L.append(f"| {m} | {meta.get('name')} ({meta.get('pressure_source')}) | {meta['counts']['samples']:,} | {ns:,} | "
-                     f"{st.get('n_train', 0):,} / {st.get('n_test', 0):,} | {st['config']['train']['epochs']} | "
+                     f"{st.get('n_train', 0):,} / {st.get('n_test', 0):,} | {epochs} | "
                      f"{st.get('seconds', 0) / 60:.2f} min | {tmin:.1f} min (300 epochs) | {st.get('samples_per_s', 0):,.0f} |")
     L += ["", "Thesis rate: 941k x 300 / 29.8 min = 158k samples/s (model 1); 210k (model 2); 180k (model 3).", ""]
     L += ["### Cost curves (thesis Figures 5.2, 5.7, 5.13)", ""]
@@ -287,6 +297,12 @@ def write_report(out: Path, sc: Scale) -> Path:
     os.replace(tmp, md)
     _html(out, text)
     return md
+
+
+def _epochs_trained(mdir: Path) -> int:
+    """Epochs in the model's history (a resumed run with fewer epochs keeps its longer history)."""
+    f = mdir / "history.csv"
+    return max(len(f.read_text().strip().splitlines()) - 1, 0) if f.exists() else 0
 
 
 def _version() -> str:

@@ -27,7 +27,8 @@ Metrics on held-out samples (forces in physical units):
   pressure grid (3x3 feature; outside = 0), on all test cells and on interior ones (no solid
   cell in the 5x5 neighbourhood). Oracle references that know the gravity multiplier and
   direction: the mean training force per (gravity, rotation), and that times the cell's
-  bilinear weight sum. Two variants are retrained with two more seeds (MLP spread).
+  bilinear weight sum (only when the test gravities are in training). The SEED_CHECK variants
+  are retrained with two more seeds (MLP spread).
 
 Transfers (pressure grids): thesis = kernel-splat density -> bilinear -> clamped Tait EOS ->
 kernel splat of p V0 (GridWorkspace.pseudo_pressure_grid); actual = kernel splat of the WCSPH
@@ -54,7 +55,7 @@ Also measured: grid and particle density of a perfect lattice (one particle per 
 offsets to the cells, kernel splat vs B-spline, and the implied spurious pseudo pressure
 p0 ((rho / rho0)^7 - 1) in kPa; per-particle pseudo pressure vs WCSPH pressure per transfer.
 
-    python validation/feature_ablation.py [--frames 90] [--epochs 5] [--split time|gravity]
+    python validation/feature_ablation.py [--frames 90] [--epochs 6] [--split time|gravity]
         [--out validation/results]
 
 Writes OUT/feature_ablation.json and OUT/feature_ablation.md (atomically) and prints the table.
@@ -578,18 +579,20 @@ def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=6, split="time", max_train
     w_te = grids["wsum"][te.s, te.i, te.j]
     key_tr, key_te = mg[tr.s] * 4 + tr.k, mg[te.s] * 4 + te.k
     P_const, P_w = np.zeros_like(Yt), np.zeros_like(Yt)
-    for key in np.unique(key_te):
-        a, b = key_tr == key, key_te == key
-        P_const[b] = Y[a].mean(0)
-        P_w[b] = w_te[b, None] * (Y[a].sum(0) / w_tr[a].sum())
     oracles = {}
-    for nm, pr in (("const per (gravity, rotation)", P_const), ("wsum x const per (gravity, rotation)", P_w)):
-        o = {"rel_l1": rel_l1(Yt, pr)}
-        for g in gravities:
-            sel = mg[te.s] == g
-            o[f"x{g:g}"] = rel_l1(Yt[sel], pr[sel])
-        oracles[nm] = o
-    log("oracles: " + ", ".join(f"{k} {v['rel_l1']:.3f}" for k, v in oracles.items()))
+    if np.isin(np.unique(key_te), key_tr).all():  # the test gravities were seen in training
+        for key in np.unique(key_te):
+            a, b = key_tr == key, key_te == key
+            P_const[b] = Y[a].mean(0)
+            P_w[b] = w_te[b, None] * (Y[a].sum(0) / w_tr[a].sum())
+        for nm, pr in (("const per (gravity, rotation)", P_const), ("wsum x const per (gravity, rotation)", P_w)):
+            o = {"rel_l1": rel_l1(Yt, pr)}
+            for g in gravities:
+                sel = mg[te.s] == g
+                if sel.any():
+                    o[f"x{g:g}"] = rel_l1(Yt[sel], pr[sel])
+            oracles[nm] = o
+        log("oracles: " + ", ".join(f"{k} {v['rel_l1']:.3f}" for k, v in oracles.items()))
     interior = {m: (sample_sets[m]["test"][0].block(grids["flags"], 2) == 1).all(1) for m in sample_sets}
 
     results = []
@@ -689,6 +692,7 @@ def markdown(r: dict) -> str:
         if v["mlp_seeds"]:
             L.append(f"\nMLP seed check, {v['variant']}: " + ", ".join(f"seed {k} {x:.3f}" for k, x in v["mlp_seeds"].items()))
     L += ["", "Oracle references (know the gravity multiplier and direction; rel. L1 on the common test cells): "
+          + ("none (no training data at the test gravity)" if not r["oracles"] else "")
           + "; ".join(f"{k}: {v['rel_l1']:.3f} (" + ", ".join(f"{g} {v[g]:.3f}" for g in gs if g in v) + ")"
                       for k, v in r["oracles"].items())]
     lat = r["lattice"]

@@ -11,7 +11,7 @@ import typer
 def register(app: typer.Typer) -> None:
     @app.command("reproduce")
     def reproduce_cmd(
-        scale: str = typer.Option("quick", "--scale", help="quick (minutes) or full (the thesis's settings)"),
+        scale: str = typer.Option("quick", "--scale", help="quick (minutes), standard (thesis data, 100 epochs) or full (the thesis's settings)"),
         out: Path = typer.Option(Path("out/reproduction"), "--out"),
         resume: bool = typer.Option(False, "--resume", help="continue interrupted stages"),
         workers: Optional[int] = typer.Option(None, "--workers", min=0, help="Dask workers for data generation"),
