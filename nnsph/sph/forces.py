@@ -68,7 +68,7 @@ def wall_pressure(xb, x, rho, p, cell_start, inv, ncx, ncy, h, gx, gy, rho0, B, 
 def visc_pi(vdotx, r2, rho_sum, k, eps_h2):
     """-Pi_ij for an approaching pair (vdotx < 0), else 0; k = 2 alpha h c0."""
     if vdotx < 0.0:
-        return k / rho_sum * vdotx / (r2 + eps_h2)
+        return k * vdotx / (rho_sum * (r2 + eps_h2))  # one division per pair, not two
     return 0.0
 
 

@@ -24,7 +24,7 @@ def sigma2d(h):
 @njit(inline="always", fastmath=True, cache=True)
 def W(r, h):
     """Kernel value W(r, h) [1/length^2] for a distance r >= 0."""
-    q = r / h
+    q = r * (1.0 / h)  # 1/h and sigma are loop invariants: hoisted out of the pair loops
     if q < 1.0:
         return sigma2d(h) * (1.0 - 1.5 * q * q + 0.75 * q * q * q)
     if q < 2.0:
@@ -39,13 +39,14 @@ def dW_over_r(r, h):
 
     Finite at r = 0 (the limit is -3 sigma / h^2) and zero beyond 2h.
     """
-    q = r / h
+    inv_h = 1.0 / h
+    q = r * inv_h
     if q < 1.0:
         # dW/dr = sigma / h * (-3 q + 2.25 q^2)
-        return sigma2d(h) / (h * h) * (-3.0 + 2.25 * q)
+        return sigma2d(h) * inv_h * inv_h * (-3.0 + 2.25 * q)
     if q < 2.0:
         t = 2.0 - q
-        return -sigma2d(h) * 0.75 * t * t / (h * r)
+        return -sigma2d(h) * 0.75 * inv_h * t * t / r
     return 0.0
 
 
