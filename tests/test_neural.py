@@ -285,7 +285,17 @@ def test_model_that_does_not_fit_the_scene_is_refused(model_dir):
     assert isinstance(neural_pressure_model(tiny_scene(), "oracle"), OraclePressure)
 
 
-@pytest.mark.skipif(bundled_model_path().is_file(), reason="a bundled model exists")
-def test_no_bundled_model_is_a_clear_error():
+def test_no_bundled_model_is_a_clear_error(tmp_path, monkeypatch):
+    import nnsph.neural.pressure as neural_pressure
+
+    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda: tmp_path / "none" / "model.pt")
     with pytest.raises(ModelFileError, match="--model"):
         neural_pressure_model(tiny_scene(), None)
+
+
+def test_bundled_model_loads_and_fits_the_thesis_scenes():
+    from nnsph.scene.config import load_scene
+
+    assert bundled_model_path().is_file()
+    for name in ("dam_break", "resting_fluid", "falling_fluid"):
+        assert neural_pressure_model(load_scene(name), None).name == "neural"
