@@ -13,12 +13,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import statistics
 import time
 from pathlib import Path
 
 import numba
-import numpy as np
 
 from nnsph.scene.config import scene_from_dict
 from nnsph.sph.solver import Timers, make_simulation

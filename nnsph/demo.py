@@ -7,7 +7,6 @@ five-line summary. Without a bundled model it runs and renders WCSPH alone.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 

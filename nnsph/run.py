@@ -6,6 +6,7 @@ Orchestration only; the physics lives in nnsph.sph and the injected pressure mod
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -51,7 +52,7 @@ class _FrameSink:
         self.kinds = np.concatenate([np.zeros(nf, np.int8), np.ones(nb, np.int8)])
 
     def record(self, sim: Simulation) -> None:
-        nf, ids = self.nf, sim.ids
+        ids = sim.ids
         self.x[ids] = sim.x
         self.v[ids] = sim.v
         self.f[ids] = sim.f_p
@@ -71,8 +72,6 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
     threads for this run (default: 1 below 3000 fluid particles, where thread start-up costs
     more than it saves, else all).
     """
-    import time
-
     sim = make_simulation(scene, pressure_model, timers=timers)
     set_threads(threads, sim.n_fluid)
     n_frames = frames or scene.time.frames
@@ -164,8 +163,6 @@ class _Bar:
         self.total = total
 
     def __enter__(self):
-        import time
-
         self.t0 = time.perf_counter()
         self.progress.__enter__()
         return self
@@ -176,8 +173,6 @@ class _Bar:
 
     def advance(self, step: int) -> None:
         if step % 50 == 0:
-            import time
-
             rate = step / max(time.perf_counter() - self.t0, 1e-9)
             self.progress.update(self.task, completed=min(step, self.total), rate=rate)
 

@@ -669,7 +669,7 @@ def run(frames=90, gravities=(1.0, 5.0, 15.0), epochs=6, split="time", max_train
 def markdown(r: dict) -> str:
     c = r["config"]
     gs = [f"x{g:g}" for g in c["gravity_multipliers"]]
-    L = [f"# Feature ablation (issue 7)", "",
+    L = ["# Feature ablation (issue 7)", "",
          f"resting_fluid x gravity {{{', '.join(f'{g:g}' for g in c['gravity_multipliers'])}}}, {c['frames']} frames "
          f"at 30 fps each, rotations 0/90/180/270; split: {c['split_rule']}; train <= {c['max_train']}, "
          f"test <= {c['max_test']} samples; MLP {c['mlp']}, {c['epochs']} epochs, batch {c['batch']}, lr {c['lr']}.",

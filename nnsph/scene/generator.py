@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnsph.scene.config import Scene, load_scene
+from nnsph.scene.config import Scene, load_scene, scene_from_dict
 
 
 def random_falling_scene(seed: int, base: str = "falling_fluid") -> Scene:
@@ -27,6 +27,4 @@ def random_falling_scene(seed: int, base: str = "falling_fluid") -> Scene:
     data["name"] = f"random_falling_{seed}"
     data["fluid"] = [{"min": [float(x0), float(y0)], "max": [float(x0 + width), float(y0 + height)]}]
     data["physics"]["sound_speed"] = "auto"
-    from nnsph.scene.config import scene_from_dict
-
     return scene_from_dict(data, source=f"random_falling_scene(seed={seed})")
