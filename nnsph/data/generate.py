@@ -18,7 +18,6 @@ own `sim` id, and the test set is whole variations (`nnsph.data.dataset.choose_t
 from __future__ import annotations
 
 import json
-import math
 import os
 import tomllib
 from dataclasses import dataclass

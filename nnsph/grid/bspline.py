@@ -53,6 +53,7 @@ import numpy as np
 from numba import njit, prange
 
 from nnsph.grid.features import pseudo_pressure
+from nnsph.grid.transfer import sum_private
 
 ORDERS = (2, 3)  # quadratic, cubic
 
@@ -95,16 +96,6 @@ def _clamp_base(base, n, order):
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def _sum_chunks(scratch, out_flat):
-    """out_flat[c] = sum_t scratch[t, c] (reduction of the private grids)."""
-    for c in prange(out_flat.shape[0]):
-        acc = 0.0
-        for t in range(scratch.shape[0]):
-            acc += scratch[t, c]
-        out_flat[c] = acc
-
-
-@njit(parallel=True, fastmath=True, cache=True)
 def splat_bspline(x, q, dx, out, scratch, order=2):
     """Particle -> grid: out (nx, ny[, k]) = sum_j w_c(x_j) q_j with B-spline weights of `order`
     (2 quadratic, 3 cubic). x [n, 2] [length], q [n] or [n, k], dx cell size [length];
@@ -139,7 +130,7 @@ def splat_bspline(x, q, dx, out, scratch, order=2):
                     base = (i * ny + j) * nk
                     for k in range(nk):
                         buf[base + k] += w * q2[p, k]
-    _sum_chunks(scratch, out.reshape(m))
+    sum_private(scratch, out.reshape(m))
 
 
 @njit(parallel=True, fastmath=True, cache=True)

@@ -62,7 +62,7 @@ def _spread_step(n):
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def _sum_private(scratch, out_flat):
+def sum_private(scratch, out_flat):
     """out_flat[c] = sum_t scratch[t, c]: reduction of the per-thread private grids."""
     for c in prange(out_flat.shape[0]):
         acc = 0.0
@@ -125,7 +125,7 @@ def splat_scatter(x, q, dx, h, out, scratch):
                     r2 = rx * rx + ry * ry
                     if r2 < r2max:
                         buf[i * ny + j] += q[p] * W(math.sqrt(r2), h)
-    _sum_private(scratch, out.reshape(m))
+    sum_private(scratch, out.reshape(m))
 
 
 @njit(parallel=True, fastmath=True, cache=True)
@@ -201,4 +201,4 @@ def particles_to_grid(x, f, dx, out, scratch):
                 buf[c00 + nk + k] += (1.0 - fx) * fy * f2[p, k]
                 buf[c10 + k] += fx * (1.0 - fy) * f2[p, k]
                 buf[c10 + nk + k] += fx * fy * f2[p, k]
-    _sum_private(scratch, out.reshape(m))
+    sum_private(scratch, out.reshape(m))

@@ -138,35 +138,14 @@ def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None 
 # ---------------------------------------------------------------- bench
 
 
-class _ProcessSection:
-    __slots__ = ("t", "name", "t0")
-
-    def __init__(self, t: Timers, name: str):
-        self.t, self.name = t, name
-
-    def __enter__(self):
-        self.t0 = time.process_time()
-
-    def __exit__(self, *exc):
-        self.t.total[self.name] = self.t.total.get(self.name, 0.0) + time.process_time() - self.t0
-
-
-class ProcessTimers(Timers):
-    """`Timers` on this process's CPU clock, as Table 6.1 ("Python's process time"): other
-    processes on a busy machine do not count. With several threads it sums their CPU time."""
-
-    def section(self, name: str):
-        return _ProcessSection(self, name)
-
-
 def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk: int, clock: str) -> dict:
     """{name: (per-step ms by timer section, steps timed, status)} for each pressure model.
 
     The simulations advance in turns of `chunk` steps so that they share the machine's load;
     each section's time is the median over the turns of its per-step mean.
     """
-    timer_cls = ProcessTimers if clock == "process" else Timers
-    sims = {k: make_simulation(scene, m, timers=timer_cls(enabled=True)) for k, m in models.items()}
+    tick = time.process_time if clock == "process" else time.perf_counter  # process: Table 6.1's clock
+    sims = {k: make_simulation(scene, m, timers=Timers(enabled=True, clock=tick)) for k, m in models.items()}
     status = {k: "ok" for k in sims}
     samples: dict[str, list[dict]] = {k: [] for k in sims}
     timed = dict.fromkeys(sims, 0)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -63,10 +63,12 @@ class SPHParams:
 
 
 class Timers:
-    """Per-operation wall-clock accumulators (ms); a no-op unless enabled."""
+    """Per-operation time accumulators (ms); a no-op unless enabled. `clock`: wall clock by
+    default, or e.g. time.process_time (CPU time of this process, as thesis Table 6.1)."""
 
-    def __init__(self, enabled: bool = False):
+    def __init__(self, enabled: bool = False, clock: Callable[[], float] = time.perf_counter):
         self.enabled = enabled
+        self.clock = clock
         self.total: dict[str, float] = {}
         self.steps = 0
 
@@ -84,10 +86,10 @@ class _Section:
         self.t, self.name = t, name
 
     def __enter__(self):
-        self.t0 = time.perf_counter()
+        self.t0 = self.t.clock()
 
     def __exit__(self, *exc):
-        self.t.total[self.name] = self.t.total.get(self.name, 0.0) + time.perf_counter() - self.t0
+        self.t.total[self.name] = self.t.total.get(self.name, 0.0) + self.t.clock() - self.t0
 
 
 class PressureModel(Protocol):
