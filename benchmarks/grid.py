@@ -29,6 +29,8 @@ from nnsph.grid.transfer import (
     particles_to_grid,
     splat_gather,
     splat_scatter,
+    splat_weighted,
+    splat_weights,
 )
 
 CASES = [(500, 40), (700, 64), (20_000, 256), (100_000, 580)]  # (particles, cells per side)
@@ -87,6 +89,9 @@ def run_case(n, L, rng):
         "cell list (counting sort)": lambda: build_cell_list(x, dx, L, L, cell_start, order),
         "density: splat_gather": lambda: splat_gather(x, q, dx, h, cell_start, order, g),
         "density: splat_scatter": lambda: splat_scatter(x, q, dx, h, g, scratch),
+        "kernel weights (splat_weights)": lambda: splat_weights(x, dx, h, L, L, ws_s._corner[:n], ws_s._wts[:n]),
+        "splat from weights (splat_weighted)": lambda: splat_weighted(ws_s._corner[:n], ws_s._wts[:n], q, g,
+                                                                       ws_s.scratch),
         "density grid (ws, gather incl. list)": lambda: ws_g.density(x, m0),
         "density grid (ws, scatter)": lambda: ws_s.density(x, m0),
         "grid -> particles, scalar": lambda: grid_to_particles(g, dx, x, rho),

@@ -13,6 +13,9 @@ from nnsph.grid.transfer import (
     particles_to_grid,
     splat_gather,
     splat_scatter,
+    splat_weighted,
+    splat_weights,
+    window_size,
 )
 from nnsph.sph.kernel import W_np
 
@@ -40,6 +43,16 @@ def both_splats(x, q, nx, ny, dx, h, nchunks=2):
     return a, b
 
 
+def stored_weight_splat(x, q, nx, ny, dx, h, nchunks=2):
+    """The distribution split in two: kernel weights once, then a splat from them."""
+    k = window_size(h, dx)
+    corner, wts = np.empty((len(x), 2), np.int64), np.empty((len(x), k * k))
+    splat_weights(x, dx, h, nx, ny, corner, wts)
+    out = np.full((nx, ny), np.nan)
+    splat_weighted(corner, wts, q, out, np.full((nchunks, nx * ny), np.nan))
+    return out
+
+
 particle_sets = st.tuples(
     st.integers(2, 12),  # nx
     st.integers(2, 12),  # ny
@@ -65,6 +78,8 @@ def test_scatter_equals_gather_equals_brute_force(case):
     tol = 1e-12 * (1.0 + np.abs(q).sum() / dx**2)
     np.testing.assert_allclose(a, b, rtol=0, atol=tol)
     np.testing.assert_allclose(a, ref, rtol=0, atol=tol)
+    # the stored-weight form (one thread writes straight into the grid, more use private grids)
+    np.testing.assert_allclose(stored_weight_splat(x, q, nx, ny, dx, h_rel * dx, nchunks), ref, rtol=0, atol=tol)
 
 
 def test_cell_list_is_a_counting_sort():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from nnsph.sph.kernel import W, W_np, dW_over_r, grad_W_np
+from nnsph.sph.kernel import W, W_branchless, W_np, dW_over_r, grad_W_np
 
 
 @njit
@@ -12,6 +12,14 @@ def _W_many(r, h):
     out = np.empty_like(r)
     for i in range(r.size):
         out[i] = W(r[i], h)
+    return out
+
+
+@njit
+def _W_branchless_many(r, h):
+    out = np.empty_like(r)
+    for i in range(r.size):
+        out[i] = W_branchless(r[i], h)
     return out
 
 
@@ -37,6 +45,7 @@ def test_thesis_values():
 def test_numba_matches_numpy(h):
     r = np.linspace(0.0, 2.5 * h, 1001)
     assert np.allclose(_W_many(r, h), W_np(r, h), rtol=1e-12, atol=1e-14)
+    assert np.allclose(_W_branchless_many(r, h), W_np(r, h), rtol=1e-12, atol=1e-14)
     # dW/dr from a central difference
     rr = r[1:-1]
     fd = (W_np(rr + 1e-6, h) - W_np(rr - 1e-6, h)) / 2e-6

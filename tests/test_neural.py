@@ -147,10 +147,19 @@ def test_neural_grids_match_workspace_and_step4_is_plain_bilinear(model_dir, mov
     pg = ws.pseudo_pressure_grid(sim.x, P.m, P.rho0, nm.p0, P.gamma)
     assert np.allclose(nm.ws.p_grid, pg, rtol=1e-12, atol=0)
     assert np.allclose(sim.rho, ws.rho, rtol=1e-12) and np.allclose(sim.p, ws.p, rtol=1e-12)
-    assert nm.n_active == len(active_cells(pg)) > 0
     cells, w = bilinear_weights(sim.x, sc.dx, *sc.shape)
+    read = np.zeros(pg.size, bool)
+    read[cells.ravel()] = True  # the cells the interpolation reads: the only ones evaluated
+    active = active_cells(pg)
+    assert nm.n_active == read[active].sum() > 0 and read[active].sum() < len(active)
     F = nm.ws.f_grid.reshape(-1, 2)
+    assert not np.any(F[~read])
     assert np.allclose(sim.f_p, (w[..., None] * F[cells]).sum(axis=1), rtol=1e-12, atol=1e-9)
+    # skipping the unread active cells is exact: same particle forces as evaluating them all
+    F_all = nm.cell_forces(pg).reshape(-1, 2)
+    assert nm.n_active == len(active) and np.any(F_all[~read])
+    assert np.array_equal(F_all[read], F[read])
+    assert np.array_equal((w[..., None] * F_all[cells]).sum(axis=1), (w[..., None] * F[cells]).sum(axis=1))
 
 
 def test_bias_removal_gives_exactly_zero_for_zero_pressures(model_dir):
@@ -185,7 +194,8 @@ def test_cached_bias_equals_the_per_step_one(model_dir, moved_state):
     nm = NeuralPressure(sc, model)
     sim = make_simulation(sc, nm, x0=moved_state[0], v0=moved_state[1])
     sim.prepare()
-    pg = nm.ws.p_grid
+    pg = nm.ws.p_grid.copy()
+    nm.cell_forces(pg)  # every active cell (the step evaluates only those the particles read)
     cells = active_cells(pg).copy()
     flags = flag_grid(sc.solid_mask())
     feats = np.empty((len(cells), 18), np.float32)
@@ -233,9 +243,12 @@ def test_short_neural_run_stays_finite(model_dir):
 def test_separable_active_cells_equal_the_feature_module(pg):
     nx, ny = pg.shape
     cells = np.empty(nx * ny, np.int64)
-    got = active_cells_separable(pg, np.zeros((nx, ny), np.uint8), np.zeros((nx, ny), np.uint8),
-                                 np.zeros(nx + 1, np.int64), cells)
+    scratch = (np.zeros((nx, ny), np.uint8), np.zeros((nx, ny), np.uint8), np.zeros(nx + 1, np.int64), cells)
+    got = active_cells_separable(pg, *scratch, np.ones((nx, ny), np.uint8))
     assert np.array_equal(got, active_cells(pg))
+    read = (np.arange(nx * ny).reshape(nx, ny) % 3 != 1).astype(np.uint8)  # a mask of wanted cells
+    got = active_cells_separable(pg, *scratch, read)
+    assert np.array_equal(got, [c for c in active_cells(pg) if read.flat[c]])
 
 
 # ---------------------------------------------------------------- fused MLP

@@ -15,16 +15,23 @@ i.e. a rotation about the domain centre when it is square; vectors as (fx, fy) -
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from numba import njit, prange
 
 from nnsph.grid.transfer import (
+    _add_window,
+    _bilinear,
     build_cell_list,
     grid_to_particles,
     particles_to_grid,
     splat_gather,
-    splat_scatter,
+    splat_weighted,
+    sum_private,
+    splat_weights,
+    window_size,
 )
 
 # Feature k < 9 is pressure[i+di, j+dj], k >= 9 flag[i+di, j+dj], with k % 9 = 3 (di + 1) + (dj + 1); di along x.
@@ -40,6 +47,38 @@ def pseudo_pressure(rho, rho0, p0, gamma, out):
     for p in prange(rho.shape[0]):
         r = rho[p] / rho0
         out[p] = max(p0 * ((r**ig if integral else r**gamma) - 1.0), 0.0)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def pseudo_pressure_splat(rho_grid, dx, x, corner, wts, rho0, p0, gamma, V0, rho_out, p_out, out, scratch):
+    """Second half of the pseudo-pressure grid (thesis 4.1.2) in one pass over the particles:
+    bilinear density rho_out [n] from rho_grid (nx, ny), clamped equation of state p_out [n]
+    (as `pseudo_pressure`), and the splat out (nx, ny) of p_j V0 with the kernel weights
+    corner, wts of `splat_weights` for x [n, 2]; scratch [nchunks, >= nx * ny]."""
+    nx, ny = out.shape
+    m = nx * ny
+    n = x.shape[0]
+    k = int(math.sqrt(wts.shape[1]) + 0.5)
+    ig = int(gamma)
+    integral = ig == gamma
+    nchunks = scratch.shape[0]
+    out_flat = out.reshape(m)
+    for t in prange(nchunks):
+        buf = scratch[t] if nchunks > 1 else out_flat
+        for c in range(m):
+            buf[c] = 0.0
+        for p in range(t * n // nchunks, (t + 1) * n // nchunks):
+            i0, j0, fx, fy = _bilinear(x[p, 0], x[p, 1], dx, nx, ny)
+            rho = (1.0 - fx) * ((1.0 - fy) * rho_grid[i0, j0] + fy * rho_grid[i0, j0 + 1]) + fx * (
+                (1.0 - fy) * rho_grid[i0 + 1, j0] + fy * rho_grid[i0 + 1, j0 + 1])
+            rho_out[p] = rho
+            r = rho / rho0
+            pp = max(p0 * ((r**ig if integral else r**gamma) - 1.0), 0.0)
+            p_out[p] = pp
+            if pp != 0.0:
+                _add_window(buf, nx, ny, corner[p, 0], corner[p, 1], k, wts[p], pp * V0)
+    if nchunks > 1:
+        sum_private(scratch, out_flat)
 
 
 def flag_grid(solid: np.ndarray) -> np.ndarray:
@@ -130,7 +169,9 @@ class GridWorkspace:
     (per-particle buffers only grow when n grows) and return views of the buffers.
 
     shape (nx, ny) cells; cell_size dx and h [length] (h defaults to dx); method "scatter"
-    (distribution with private grids, the faster on CPU) or "gather" (cell list + gathering);
+    (distribution with private grids, the faster on CPU; the kernel weights of a step's
+    positions are evaluated once, by `density` or `_bin`, and reused by the pressure splat) or
+    "gather" (cell list + gathering);
     n particles to reserve buffers for; feature_dtype of the feature matrix.
     """
 
@@ -149,7 +190,8 @@ class GridWorkspace:
         self.features = np.zeros((m, N_FEATURES), dtype=feature_dtype)
         self.cells = np.empty(m, dtype=np.int64)
         self.cell_start = np.empty(m + 1, dtype=np.int64)
-        self._scratch = np.empty((numba.get_num_threads(), 2 * m))
+        self._scratch = np.empty((numba.config.NUMBA_NUM_THREADS, 2 * m))  # rows: one per thread
+        self.K = window_size(self.h, self.dx)  # splat window, cells per axis
         self.order = np.empty(0, dtype=np.int64)  # cell list permutation [n]
         self.n = 0
         self._reserve(n)
@@ -162,7 +204,14 @@ class GridWorkspace:
             self._p = np.empty(n)
             self._q = np.empty(n)
             self._f = np.empty((n, 2))
+            self._corner = np.empty((n, 2), dtype=np.int64)  # splat windows (scatter)
+            self._wts = np.empty((n, self.K * self.K))
         self.n = n
+
+    @property
+    def scratch(self):
+        """Private-grid scratch, one row per thread of the current Numba thread count."""
+        return self._scratch[: numba.get_num_threads()]
 
     @property
     def rho(self):
@@ -175,16 +224,19 @@ class GridWorkspace:
         return self._p[: self.n]
 
     def _splat(self, x, q, out):
-        """out = sum_j q_j W(|x_c - x_j|); the cell list must be current for x."""
+        """out = sum_j q_j W(|x_c - x_j|); `_bin(x)` must be current (cell list or weights)."""
         if self.method == "gather":
             splat_gather(x, q, self.dx, self.h, self.cell_start, self.order[: self.n], out)
         else:
-            splat_scatter(x, q, self.dx, self.h, out, self._scratch)
+            splat_weighted(self._corner[: self.n], self._wts[: self.n], q, out, self.scratch)
 
     def _bin(self, x):
+        """Per-position splat data: the cell list (gather) or the kernel weights (scatter)."""
         self._reserve(x.shape[0])
         if self.method == "gather":
             build_cell_list(x, self.dx, self.nx, self.ny, self.cell_start, self.order[: self.n])
+        else:
+            splat_weights(x, self.dx, self.h, self.nx, self.ny, self._corner[: self.n], self._wts[: self.n])
 
     def density(self, x, m0):
         """Density grid rho_c = sum_j m0 W(|x_c - x_j|) (thesis 4.1.1): x [n, 2] -> (nx, ny)."""
@@ -198,22 +250,34 @@ class GridWorkspace:
         """Pseudo-pressure grid (thesis 4.1.2): density grid, bilinear density at the particles
         (`rho`), clamped equation of state (`p`), splat of p_j V0. x [n, 2] -> (nx, ny)."""
         self.density(x, m0)
-        grid_to_particles(self.rho_grid, self.dx, x, self.rho)
-        pseudo_pressure(self.rho, rho0, p0, gamma, self.p)
-        np.multiply(self.p, self.V0, out=self._q[: self.n])
+        return self.pressure_from_density(x, rho0, p0, gamma, self.rho, self.p)
+
+    def pressure_from_density(self, x, rho0, p0, gamma, rho_out, p_out):
+        """The rest of `pseudo_pressure_grid` after `density(x, m0)`: the bilinear density rho_out
+        and pseudo pressure p_out [n] at x [n, 2] (any buffers) and the pseudo-pressure grid."""
+        if self.method == "scatter":
+            pseudo_pressure_splat(self.rho_grid, self.dx, x, self._corner[: self.n], self._wts[: self.n], rho0, p0,
+                                  gamma, self.V0, rho_out, p_out, self.p_grid, self.scratch)
+            return self.p_grid
+        grid_to_particles(self.rho_grid, self.dx, x, rho_out)
+        pseudo_pressure(rho_out, rho0, p0, gamma, p_out)
+        np.multiply(p_out, self.V0, out=self._q[: self.n])
         self._splat(x, self._q[: self.n], self.p_grid)  # x unchanged: cell list still valid
         return self.p_grid
 
-    def pressure_grid(self, x, p):
-        """Actual-pressure grid (thesis 5.3): splat of per-particle pressures p [n] times V0."""
-        self._bin(x)
+    def pressure_grid(self, x, p, binned=False):
+        """Pressure grid: splat of per-particle pressures p [n] times V0 (thesis 5.3 with actual
+        pressures). binned: x is the position array of the last `density` call, so its splat data
+        are reused."""
+        if not binned or x.shape[0] != self.n:
+            self._bin(x)
         np.multiply(p, self.V0, out=self._q[: self.n])
         self._splat(x, self._q[: self.n], self.p_grid)
         return self.p_grid
 
     def forces_to_grid(self, x, f):
         """Ground truth (thesis 4.1.4): forces f [n, 2] -> (nx, ny, 2) by reverse bilinear weights."""
-        particles_to_grid(x, f, self.dx, self.f_grid, self._scratch)
+        particles_to_grid(x, f, self.dx, self.f_grid, self.scratch)
         return self.f_grid
 
     def forces_to_particles(self, f_grid, x):

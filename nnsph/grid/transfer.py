@@ -11,6 +11,9 @@ centres, between 0.997 and 1.004 for other offsets). Two equivalent methods
 (Figure 4.2): distribution (`splat_scatter`, loop over particles, one private grid per
 thread, then a reduction) and gathering (`splat_gather`, loop over cells, reading particles
 from a cell list built by `build_cell_list`; no races). They agree to round-off.
+Distribution also comes split in two, `splat_weights` (the kernel values of each particle's
+window, evaluated once) and `splat_weighted` (a splat from them), so that the density and
+pressure grids of one step share one kernel evaluation.
 
 Bilinear interpolation uses nodes at the cell centres; positions beyond the outermost
 centres are clamped onto them, so the four weights always sum to one. `grid_to_particles`
@@ -30,7 +33,7 @@ import math
 
 from numba import njit, prange
 
-from nnsph.sph.kernel import SUPPORT, W
+from nnsph.sph.kernel import SUPPORT, W, W_branchless
 
 
 @njit(inline="always", fastmath=True, cache=True)
@@ -126,6 +129,87 @@ def splat_scatter(x, q, dx, h, out, scratch):
                     if r2 < r2max:
                         buf[i * ny + j] += q[p] * W(math.sqrt(r2), h)
     sum_private(scratch, out.reshape(m))
+
+
+def window_size(h: float, dx: float) -> int:
+    """Cells per axis of a particle's splat window: the cell centres strictly within
+    SUPPORT * h of a point span at most ceil(2 SUPPORT h / dx) cells (4 for h = dx)."""
+    return int(math.ceil(2.0 * SUPPORT * h / dx - 1e-12))
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def splat_weights(x, dx, h, nx, ny, corner, wts):
+    """Kernel weights of every particle on its K x K window of cell centres (the distribution
+    splat, Figure 4.2, split in two so that several splats at the same positions share one
+    kernel evaluation).
+
+    x [n, 2]; corner int64 [n, 2] (out): the window's lower-left cell (i0, j0), possibly outside
+    the grid; wts [n, K * K] (out): W(|x_c - x_p|, h) of cell (i0 + a, j0 + b) at a * K + b,
+    0 for cells outside the grid or the support. K = `window_size(h, dx)`.
+    """
+    n = x.shape[0]
+    kk = wts.shape[1]
+    k = int(math.sqrt(kk) + 0.5)
+    s = SUPPORT * h / dx
+    for p in prange(n):
+        u = x[p, 0] / dx - 0.5
+        v = x[p, 1] / dx - 0.5
+        i0 = int(math.floor(u - s)) + 1
+        j0 = int(math.floor(v - s)) + 1
+        corner[p, 0] = i0
+        corner[p, 1] = j0
+        for a in range(k):
+            i = i0 + a
+            rx = (i + 0.5) * dx - x[p, 0]
+            inside_i = 0 <= i < nx
+            for b in range(k):
+                j = j0 + b
+                ry = (j + 0.5) * dx - x[p, 1]
+                inside = inside_i and 0 <= j < ny
+                wts[p, a * k + b] = W_branchless(math.sqrt(rx * rx + ry * ry), h) if inside else 0.0
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def splat_weighted(corner, wts, q, out, scratch):
+    """out (nx, ny) = sum_j q_j W(|x_c - x_j|, h) from the weights of `splat_weights`
+    (private grid per thread, then `sum_private`); q [n]; scratch [nchunks, >= nx*ny]."""
+    nx, ny = out.shape
+    m = nx * ny
+    n = q.shape[0]
+    kk = wts.shape[1]
+    k = int(math.sqrt(kk) + 0.5)
+    nchunks = scratch.shape[0]
+    out_flat = out.reshape(m)
+    for t in prange(nchunks):
+        buf = scratch[t] if nchunks > 1 else out_flat  # one thread: no private grid needed
+        for c in range(m):
+            buf[c] = 0.0
+        for p in range(t * n // nchunks, (t + 1) * n // nchunks):
+            qp = q[p]
+            if qp != 0.0:  # e.g. a particle at zero pseudo pressure adds nothing
+                _add_window(buf, nx, ny, corner[p, 0], corner[p, 1], k, wts[p], qp)
+    if nchunks > 1:
+        sum_private(scratch, out_flat)
+
+
+@njit(inline="always", fastmath=True, cache=True)
+def _add_window(buf, nx, ny, i0, j0, k, w, q):
+    """buf[(i0 + a) * ny + j0 + b] += q * w[a * k + b] over the window cells inside the grid."""
+    if j0 >= 0 and j0 + k <= ny:  # the usual case: whole window rows inside, no tests per cell
+        for a in range(k):
+            i = i0 + a
+            if 0 <= i < nx:
+                row = i * ny + j0
+                for b in range(k):
+                    buf[row + b] += q * w[a * k + b]
+    else:
+        for a in range(k):
+            i = i0 + a
+            if 0 <= i < nx:
+                for b in range(k):
+                    j = j0 + b
+                    if 0 <= j < ny:
+                        buf[i * ny + j] += q * w[a * k + b]
 
 
 @njit(parallel=True, fastmath=True, cache=True)

@@ -10,7 +10,10 @@ Per step, for the fluid in the simulation's (sorted) order, without neighbour li
    interpolation (`rho_out`) -> pseudo pressure p_j = max(0, p0 ((rho_j / rho0)^gamma - 1))
    (`p_out`) -> pseudo-pressure grid (splat of p_j dx^2) (4.1.1, 4.1.2);
 2. the 18 features of every *active* cell, one whose nine pressures are not all zero (4.1,
-   4.3.1; `active_cells_separable`, a faster twin of `nnsph.grid.features.active_cells`);
+   4.3.1; `active_cells_separable`, a faster twin of `nnsph.grid.features.active_cells`),
+   that is also one of the four bilinear nodes of some particle (`mark_read_cells`): the
+   interpolation of step 4 reads no other cell, so skipping them is exact too (about a third
+   of the active cells of the thesis dam break lie in the ring the 3x3 dilation adds);
 3. network output minus the output for the same cell with its nine pressures set to zero
    (bias removal, 4.4.1). The second term depends only on the static flag grid, so it is
    computed once per scene for every cell. An inactive cell's features equal its zero-pressure
@@ -38,8 +41,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit, prange
 
-from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, flag_grid, pseudo_pressure
-from nnsph.grid.transfer import grid_to_particles
+from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, flag_grid
+from nnsph.grid.transfer import _bilinear, grid_to_particles
 from nnsph.neural.mlp import make_forward
 from nnsph.nn.modelfile import LoadedModel, ModelFileError, ModelSpecError, check_spec, load_model
 from nnsph.scene.config import Scene
@@ -93,13 +96,28 @@ def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def active_cells_separable(p_grid, row_hit, hit, counts, cells):
+def mark_read_cells(x, dx, read):
+    """read (nx, ny) uint8 = 1 for the cells whose centre is one of the four bilinear nodes of
+    some particle x [n, 2] (the only cells the interpolation of step 4 reads), else 0."""
+    nx, ny = read.shape
+    read[:] = 0
+    for p in prange(x.shape[0]):  # concurrent stores all write the same value 1
+        i0, j0, _, _ = _bilinear(x[p, 0], x[p, 1], dx, nx, ny)
+        read[i0, j0] = 1
+        read[i0, j0 + 1] = 1
+        read[i0 + 1, j0] = 1
+        read[i0 + 1, j0 + 1] = 1
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def active_cells_separable(p_grid, row_hit, hit, counts, cells, read):
     """Flat indices (ascending) of the cells with a nonzero pressure in their 3x3 neighbourhood,
     as `nnsph.grid.features.active_cells`, by a separable dilation: 3 reads per cell and pass
-    instead of 9 with bounds tests (~8x faster on a 64 x 64 grid).
+    instead of 9 with bounds tests (~8x faster on a 64 x 64 grid); only cells with read[i, j]
+    set are kept (all ones: every active cell).
 
-    p_grid (nx, ny); scratch row_hit, hit uint8 (nx, ny), counts int64 [nx + 1]; cells int64
-    [>= nx * ny]. Returns the view cells[:m].
+    p_grid (nx, ny); read uint8 (nx, ny); scratch row_hit, hit uint8 (nx, ny), counts int64
+    [nx + 1]; cells int64 [>= nx * ny]. Returns the view cells[:m].
     """
     nx, ny = p_grid.shape
     for i in prange(nx):  # any nonzero among (i, j-1..j+1)
@@ -115,7 +133,7 @@ def active_cells_separable(p_grid, row_hit, hit, counts, cells):
         a1 = min(i + 1, nx - 1)
         n = 0
         for j in range(ny):
-            h = row_hit[a0, j] | row_hit[i, j] | row_hit[a1, j]
+            h = (row_hit[a0, j] | row_hit[i, j] | row_hit[a1, j]) & read[i, j]
             hit[i, j] = h
             n += h
         counts[i + 1] = n
@@ -176,6 +194,8 @@ class NeuralPressure:
         self._row_hit = np.zeros((nx, ny), dtype=np.uint8)
         self._hit = np.zeros((nx, ny), dtype=np.uint8)
         self._counts = np.zeros(nx + 1, dtype=np.int64)
+        self._read = np.zeros((nx, ny), dtype=np.uint8)  # cells the step's interpolation reads
+        self._all = np.ones((nx, ny), dtype=np.uint8)
         self.bias = self._zero_pressure_outputs()
         self.n_active = 0  # active cells in the last call
         self.active_total = 0  # summed over calls (mean = active_total / calls)
@@ -186,12 +206,14 @@ class NeuralPressure:
         feats = self.ws.cell_features(np.zeros_like(self.ws.p_grid), self.flags)
         return self.mlp.forward(feats, self.pred).copy()
 
-    def cell_forces(self, p_grid: np.ndarray, timers: Timers = _OFF) -> np.ndarray:
+    def cell_forces(self, p_grid: np.ndarray, timers: Timers = _OFF, read: np.ndarray | None = None) -> np.ndarray:
         """Bias-free predicted cell forces (nx, ny, 2) [force] for a pressure grid (nx, ny); a view
-        of the workspace's force grid, overwritten by the next call."""
+        of the workspace's force grid, overwritten by the next call. read: uint8 (nx, ny) mask of
+        the cells wanted (default all); the others get zero."""
         ws = self.ws
         with timers.section("feature_vector"):
-            cells = active_cells_separable(p_grid, self._row_hit, self._hit, self._counts, ws.cells)
+            cells = active_cells_separable(p_grid, self._row_hit, self._hit, self._counts, ws.cells,
+                                           self._all if read is None else read)
             feats = ws.cell_features(p_grid, self.flags, cells)
         with timers.section("prediction"):
             pred = self.mlp.forward(feats, self.pred[: cells.shape[0]])
@@ -207,10 +229,10 @@ class NeuralPressure:
         with t.section("density_grid"):
             ws.density(x, self.m)
         with t.section("pseudo_pressure_grid"):
-            grid_to_particles(ws.rho_grid, self.dx, x, rho_out)
-            pseudo_pressure(rho_out, self.rho0, self.p0, self.gamma, p_out)
-            p_grid = ws.pressure_grid(x, p_out)
-        f_grid = self.cell_forces(p_grid, t)
+            p_grid = ws.pressure_from_density(x, self.rho0, self.p0, self.gamma, rho_out, p_out)
+        with t.section("feature_vector"):
+            mark_read_cells(x, self.dx, self._read)
+        f_grid = self.cell_forces(p_grid, t, self._read)
         with t.section("interpolation"):
             grid_to_particles(f_grid, self.dx, x, f_out)
 

@@ -34,6 +34,16 @@ def W(r, h):
 
 
 @njit(inline="always", fastmath=True, cache=True)
+def W_branchless(r, h):
+    """W(r, h) as sigma ((2 - q)_+^3 / 4 - (1 - q)_+^3), q = r / h: equal to `W`, without
+    branches, so loops over fixed windows of points vectorise."""
+    q = r * (1.0 / h)
+    a = max(2.0 - q, 0.0)
+    b = max(1.0 - q, 0.0)
+    return sigma2d(h) * (0.25 * a * a * a - b * b * b)
+
+
+@njit(inline="always", fastmath=True, cache=True)
 def dW_over_r(r, h):
     """(dW/dr) / r, so that grad_W(x_ij) = dW_over_r(|x_ij|) * x_ij [1/length^4].
 
