@@ -54,3 +54,17 @@ def test_density_matches_brute_force(args):
     d_fb = np.linalg.norm(xs[:, None] - xbs[None], axis=-1)
     ref = 2.0 * W_np(d_ff, h).sum(1) + 3.0 * W_np(d_fb, h).sum(1)
     assert np.allclose(rho, ref, rtol=1e-10, atol=1e-12)
+
+
+
+@settings(max_examples=40, deadline=None)
+@given(points)
+def test_counting_sort_is_a_stable_argsort_by_cell(args):
+    n, seed, size, h = args
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.0, size + 1.0, (n, 2))  # some outside: clamped into the edge cells
+    grid = CellGrid.for_domain(size, size, h)
+    cell_of, start, order = np.empty(n, np.int64), np.full(grid.n_cells + 1, -1, np.int64), np.empty(n, np.int64)
+    sort_by_cell(x, 1.0 / grid.size, grid.ncx, grid.ncy, cell_of, start, order)
+    assert np.array_equal(order, np.argsort(cell_of, kind="stable"))
+    assert np.array_equal(start, np.searchsorted(np.sort(cell_of), np.arange(grid.n_cells + 1)))

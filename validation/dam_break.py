@@ -34,7 +34,7 @@ def load_reference() -> dict[str, np.ndarray]:
 
 
 def front_series(L: int, boundary: str = "no_slip", viscosity: float = 0.08, fps: float = 60.0,
-                 T_end: float = 3.2, wall: int = 1, progress: bool = True):
+                 T_end: float = 3.2, wall: int = 1, progress: bool = True, dt: float | str = 0.001):
     """Run the dam break; return (T, Z) arrays of the nondimensional front position."""
     g = 9.81
     t_end = T_end / math.sqrt(2 * g / L)
@@ -44,7 +44,7 @@ def front_series(L: int, boundary: str = "no_slip", viscosity: float = 0.08, fps
         "domain": {"cells": [4 * L + 2 * wall, int(2.5 * L) + 2 * wall], "cell_size": 1.0, "wall": wall},
         "fluid": [{"min": [wall, wall], "max": [wall + L, wall + 2 * L]}],
         "physics": {"viscosity": viscosity, "boundary": boundary},
-        "time": {"dt": 0.001, "frames": frames, "fps": fps},
+        "time": {"dt": dt, "frames": frames, "fps": fps},
     })
     res = simulate(scene, progress=progress)
     if not res.ok:
@@ -65,10 +65,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--L", type=int, default=25, help="column width in cells")
     ap.add_argument("--boundary", default="no_slip", choices=["no_slip", "free_slip"])
+    ap.add_argument("--dt", default="0.001", help='time step [s] or "auto" (CFL from the sound speed)')
     ap.add_argument("--out", default="validation/results")
     a = ap.parse_args()
     ref = load_reference()
-    T, Z, res = front_series(a.L, a.boundary)
+    T, Z, res = front_series(a.L, a.boundary, dt=a.dt if a.dt == "auto" else float(a.dt))
     dev = max_deviation(T, Z, ref["koshizuka_oka_1996"])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -44,25 +44,27 @@ def cell_index(px, py, inv, ncx, ncy):
 
 @njit(cache=True)
 def sort_by_cell(x, inv, ncx, ncy, cell_of, cell_start, order):
-    """Counting sort of points x[n, 2] into cells.
+    """Counting sort of points x[n, 2] into cells (serial).
 
     Writes cell_of[n] (cell of each point), cell_start[n_cells + 1] (points of cell c are
     order[cell_start[c]:cell_start[c + 1]]) and order[n] (a stable permutation).
     """
     n = x.shape[0]
+    m = ncx * ncy
     cell_start[:] = 0
     for i in range(n):
         c = cell_index(x[i, 0], x[i, 1], inv, ncx, ncy)
         cell_of[i] = c
         cell_start[c + 1] += 1
-    for c in range(ncx * ncy):
+    for c in range(m):
         cell_start[c + 1] += cell_start[c]
-    # cell_start now holds starts; use `order` fill with a running cursor per cell
-    cursor = cell_start[:-1].copy()
-    for i in range(n):
+    for i in range(n):  # cell_start[c] is the cursor of cell c ...
         c = cell_of[i]
-        order[cursor[c]] = i
-        cursor[c] += 1
+        order[cell_start[c]] = i
+        cell_start[c] += 1  # ... and ends as the start of cell c + 1
+    for c in range(m, 0, -1):
+        cell_start[c] = cell_start[c - 1]
+    cell_start[0] = 0
 
 
 @njit(parallel=True, cache=True)
