@@ -22,6 +22,9 @@ def register(app: typer.Typer) -> None:
         scheduler: Optional[str] = typer.Option(None, "--scheduler", help="address of a dask.distributed scheduler"),
         resume: bool = typer.Option(False, "--resume", help="keep finished shards, run the rest"),
         frames: Optional[int] = typer.Option(None, "--frames", min=1, help="shorten every simulation"),
+        samples: Optional[str] = typer.Option(None, "--samples",
+                                              help="cells (one row per active cell, thesis) or frames (whole "
+                                                   "grids per frame, for --arch cnn); default: the config's"),
         list_: bool = typer.Option(False, "--list", help="list the bundled configs and exit"),
     ) -> None:
         """Run the config's simulations (one Dask task each) and write DIR/metadata.json + shard-*.h5."""
@@ -40,15 +43,20 @@ def register(app: typer.Typer) -> None:
         if config is None or out is None:
             console.print("[red]error:[/red] CONFIG and --out are required (or --list)")
             raise typer.Exit(2)
+        if samples not in (None, "cells", "frames"):
+            console.print(f"[red]error:[/red] --samples must be cells or frames, not {samples!r}")
+            raise typer.Exit(2)
         try:
             cfg, path = load_config(config)
-            meta = generate(cfg, out, workers=workers, scheduler=scheduler, resume=resume, frames=frames)
+            meta = generate(cfg, out, workers=workers, scheduler=scheduler, resume=resume, frames=frames,
+                            samples=samples)
         except (GenerateConfigError, DatasetError) as err:
             console.print(f"[red]error:[/red] {err}")
             raise typer.Exit(2)
         c = meta["counts"]
+        kind = "whole-frame samples" if meta.get("layout") == "frames" else "samples after dropping all-zero cells"
         console.print(f"{cfg.name}: {c['simulations_run']} simulations ({c['sims']} variations), {c['frames']} frames, "
-                      f"{c['samples']:,} samples after dropping all-zero cells; bounds |p| <= "
+                      f"{c['samples']:,} {kind}; bounds |p| <= "
                       f"{meta['normalization']['pressure_max']:.4g}, |f| <= {meta['normalization']['force_max']:.4g}"
                       + (f"; [red]{c['failed_simulations']} simulation(s) stopped early[/red]"
                          if c["failed_simulations"] else "") + f"\nwrote {out}/metadata.json")

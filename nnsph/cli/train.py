@@ -35,8 +35,22 @@ def train_command(
         min=1, help="Torch CPU threads (1 is the fastest at batch 1000 on 2 cores).")] = 1,
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard logs to OUT/tb.")] = True,
     progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
+    arch: Annotated[str, typer.Option(
+        help="mlp: the per-cell network (thesis 4.2, per-cell dataset); cnn: the whole-field U-Net "
+             "(issue 8, whole-frame dataset from `nnsph generate --samples frames`).")] = "mlp",
+    width: Annotated[int | None, typer.Option(min=1, help="cnn: channels at the top level (default 8).")] = None,
+    div_weight: Annotated[float | None, typer.Option(
+        min=0.0, help="cnn: weight of the compression (divergence) term of the cost (default 1; 0 = forces only).")] = None,
+    lookahead: Annotated[int | None, typer.Option(
+        min=1, help="cnn: steps the divergence term looks ahead, tau = k dt (default 10).")] = None,
 ) -> None:
-    """Train the per-cell pressure-force network (thesis 4.2-4.3) and write OUT/model.pt."""
+    """Train the pressure-force network and write OUT/model.pt: the per-cell MLP (thesis 4.2-4.3)
+    or, with --arch cnn, the whole-field U-Net (thesis 8.2)."""
+    if arch == "cnn":
+        _train_cnn(dataset, out, epochs, seed, batch_size, lr, width, div_weight, lookahead, resume, threads, progress)
+        return
+    if arch != "mlp":
+        raise typer.BadParameter(f"--arch must be mlp or cnn, not {arch!r}")
     from nnsph.data.dataset import DatasetError
     from nnsph.nn.modelfile import ModelFileError
     from nnsph.nn.train import TrainConfig, TrainError, read_checkpoint_config, train
@@ -70,6 +84,36 @@ def train_command(
     if result.n_test == 0:
         console.print("  [yellow]no test set[/yellow] (the dataset has a single simulation)")
     console.print("  files: " + ", ".join(str(p) for p in result.files), highlight=False)
+
+
+def _train_cnn(dataset, out, epochs, seed, batch_size, lr, width, div_weight, lookahead, resume, threads,
+               progress) -> None:
+    from nnsph.data.dataset import DatasetError
+    from nnsph.nn.cnn import CNNConfig, train_cnn
+    from nnsph.nn.modelfile import ModelFileError
+    from nnsph.nn.train import TrainError
+
+    console = Console(soft_wrap=True)
+    overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "width": width,
+                 "div_weight": div_weight, "lookahead_steps": lookahead}
+    try:
+        config = CNNConfig(**{k: v for k, v in overrides.items() if v is not None})
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    try:
+        res = train_cnn(dataset, out, config, resume=resume, show_progress=progress, console=console,
+                        threads=threads)
+    except (DatasetError, TrainError, ModelFileError) as exc:
+        console.print(f"[red]error:[/red] {exc}", highlight=False)
+        raise typer.Exit(1) from None
+    last = res.history[-1] if res.history else {}
+    console.print(
+        f"[bold]trained[/bold] U-Net {len(res.history)} epochs ({res.epochs_this_run} this run) on {res.n_train:,} "
+        f"frames, tested on {res.n_test:,}, in {res.seconds:.1f} s\n"
+        f"  final cost per frame: train {last.get('train_cost', float('nan')):.4e} "
+        f"(force {last.get('train_force', float('nan')):.4e}), test {last.get('test_cost', float('nan')):.4e} "
+        f"(force {last.get('test_force', float('nan')):.4e}, compression {last.get('test_div', float('nan')):.4e})\n"
+        "  files: " + ", ".join(str(p) for p in res.files), highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -283,6 +283,9 @@ def load_dataset(dataset_dir) -> Dataset:
     """Load and concatenate every shard listed in the metadata (raises `DatasetError`)."""
     dataset_dir = Path(dataset_dir)
     meta = read_metadata(dataset_dir)
+    if meta.get("layout") == "frames":
+        raise DatasetError(f"{dataset_dir}: a whole-frame dataset (grids per frame, for `nnsph train --arch cnn`), "
+                           "not per-cell rows")
     n_features = len(meta["feature_order"])
     parts = [_read_shard(dataset_dir / name, n_features) for name in meta["shards"]]
     total = sum(p["features"].shape[0] for p in parts)

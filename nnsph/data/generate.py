@@ -87,6 +87,7 @@ class Split(_Strict):
 class GenerateConfig(_Strict):
     name: str = ""
     pressure_source: Literal["pseudo", "actual"] = "pseudo"
+    samples: Literal["cells", "frames"] = "cells"  # per-cell rows (thesis) or whole frames (nnsph.data.frames)
     frames: int | None = Field(None, ge=1, le=100_000, description="override every scene's frame count")
     p0: float | Literal["auto"] = "auto"   # pseudo-pressure stiffness; auto: Tait B of the first source
     source: tuple[Source, ...] = Field(..., min_length=1)
@@ -108,6 +109,7 @@ class SimTask:
     pressure_source: str
     p0: float
     sim_ids: tuple[int, ...]
+    samples: str = "cells"
 
     @property
     def shard(self) -> str:
@@ -171,7 +173,7 @@ def _with_gravity(scene: Scene, mult: float) -> Scene:
     return scene_from_dict(d, source=f"{scene.name} x gravity {mult:g}")
 
 
-def plan(cfg: GenerateConfig, frames: int | None = None) -> list[SimTask]:
+def plan(cfg: GenerateConfig, frames: int | None = None, samples: str | None = None) -> list[SimTask]:
     """Expand sources x gravity multipliers into tasks; rotations ride along in each task."""
     bases = _base_scenes(cfg)
     p0 = bases[0][0].stiffness() if cfg.p0 == "auto" else float(cfg.p0)
@@ -187,7 +189,7 @@ def plan(cfg: GenerateConfig, frames: int | None = None) -> list[SimTask]:
             i = len(tasks)
             ids = tuple(i * len(rotations) + r for r in range(len(rotations)))
             tasks.append(SimTask(i, scene_to_toml(_with_gravity(scene, mult)), label, seed, mult, rotations,
-                                 frames or cfg.frames, cfg.pressure_source, p0, ids))
+                                 frames or cfg.frames, cfg.pressure_source, p0, ids, samples or cfg.samples))
     return tasks
 
 
@@ -245,6 +247,8 @@ def run_task(task: SimTask, out_dir: str) -> dict:
     from nnsph.sph.solver import initial_fluid
 
     scene = scene_from_dict(tomllib.loads(task.scene_toml), source=task.label)
+    if task.samples == "frames":
+        return _run_frame_task(task, scene, out_dir)
     collect = FrameFeatures(scene, task, len(initial_fluid(scene)[0]))
     res = simulate(scene, frames=task.frames, progress=False, on_frame=collect, threads=1)
     feats, targets, sim, frame = collect.arrays()
@@ -259,12 +263,33 @@ def run_task(task: SimTask, out_dir: str) -> dict:
     return info
 
 
+def _run_frame_task(task: SimTask, scene: Scene, out_dir: str) -> dict:
+    """`run_task` for whole-frame samples (`nnsph.data.frames`)."""
+    from nnsph.data.frames import FrameGrids, write_frame_shard
+    from nnsph.run import simulate
+    from nnsph.sph.solver import initial_fluid
+
+    collect = FrameGrids(scene, task, len(initial_fluid(scene)[0]))
+    res = simulate(scene, frames=task.frames, progress=False, on_frame=collect, threads=1)
+    arrays = collect.arrays()
+    info = {
+        "file": task.shard, "scene": scene.name, "source": task.label, "seed": task.seed,
+        "gravity_multiplier": task.gravity_multiplier, "rotations": [90 * r for r in task.rotations],
+        "sim_ids": list(task.sim_ids), "frames": res.trajectory.n_frames, "samples": collect.n_samples,
+        "pressure_max": collect.p_max, "force_max": collect.f_max, "status": res.status,
+        "seconds": res.seconds, "grid_shape": list(scene.shape), "particle_mass": collect.P.m, "dt": collect.P.dt,
+    }
+    write_frame_shard(Path(out_dir) / task.shard, arrays, attrs={"info": json.dumps(info)})
+    return info
+
+
 def read_shard_info(path: Path) -> dict | None:
     """Info of a finished shard, or None when it is missing or unreadable (to be redone)."""
     try:
         with h5py.File(path, "r") as f:
             info = json.loads(f.attrs["info"])
-            if f["features"].shape[0] != info["samples"]:
+            rows = f["inputs"].shape[0] if "inputs" in f else f["features"].shape[0]
+            if rows != info["samples"]:
                 return None
             return info
     except (OSError, KeyError, ValueError):
@@ -276,16 +301,19 @@ def read_shard_info(path: Path) -> dict | None:
 
 def generate(cfg: GenerateConfig, out_dir: str | os.PathLike, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False, frames: int | None = None,
-             progress: bool = True) -> dict:
-    """Run all simulations of `cfg` with Dask and write the dataset folder; returns its metadata."""
+             progress: bool = True, samples: str | None = None) -> dict:
+    """Run all simulations of `cfg` with Dask and write the dataset folder; returns its metadata.
+    samples: "cells" or "frames" overrides the config's `samples`."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if samples is not None:
+        cfg = cfg.model_copy(update={"samples": samples})
     tasks = plan(cfg, frames)
     done: dict[int, dict] = {}
     if resume:
         for t in tasks:
             info = read_shard_info(out / t.shard)
-            if info is not None:
+            if info is not None and ("grid_shape" in info) == (t.samples == "frames"):  # same layout only
                 done[t.index] = info
     elif any(out.glob("shard-*.h5")):
         raise DatasetError(f"{out}: already holds shards; pass --resume to continue, or choose an empty folder")
@@ -351,6 +379,14 @@ def _execute(todo, out, workers, scheduler):
 def _metadata(cfg: GenerateConfig, tasks: list[SimTask], infos: list[dict]) -> dict:
     scene0 = scene_from_dict(tomllib.loads(tasks[0].scene_toml))
     bad = [i for i in infos if i["status"] != "ok"]
+    extra = {}
+    if cfg.samples == "frames":
+        from nnsph.data.frames import CHANNELS, LAYOUT
+
+        extra = {"layout": LAYOUT, "channels": list(CHANNELS), "feature_order": list(CHANNELS),
+                 "grid_shape": list(scene0.shape), "particle_mass": infos[0].get("particle_mass"),
+                 "dt": infos[0].get("dt"),
+                 "drop_rule": "none: whole frames (cells without particles have weight 0)"}
     return {
         "format": "nnsph-dataset", "format_version": 1, "nnsph_version": nnsph.__version__,
         "name": cfg.name,
@@ -370,4 +406,5 @@ def _metadata(cfg: GenerateConfig, tasks: list[SimTask], infos: list[dict]) -> d
         "pressure_source": cfg.pressure_source, "rest_density": scene0.physics.rest_density,
         "p0": tasks[0].p0, "gamma": scene0.physics.gamma,
         "drop_rule": "cells whose nine pressure features are all zero are dropped (thesis 4.3.1)",
+        **extra,
     }

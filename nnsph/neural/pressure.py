@@ -267,7 +267,8 @@ class OraclePressure:
 def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
     """The pressure model for `nnsph simulate --solver neural --model DIR`.
 
-    model_dir: a model folder or model.pt; "oracle" for `OraclePressure`; None for the bundled
+    model_dir: a model folder or model.pt (a per-cell MLP gives `NeuralPressure`, a U-Net
+    `nnsph.neural.cnn.CNNPressure`); "oracle" for `OraclePressure`; None for the bundled
     model (nnsph/pretrained/model.pt). Raises `ModelFileError` (no or bad model file) or
     `ModelSpecError` (model does not fit the scene), both ValueErrors with a readable message.
     """
@@ -278,4 +279,9 @@ def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
         if not model_dir.is_file():
             raise ModelFileError("no bundled model yet (nnsph/pretrained/ holds no model.pt); "
                                  "pass --model MODEL_DIR with a trained model folder")
-    return NeuralPressure(scene, load_model(model_dir), backend)
+    model = load_model(model_dir)
+    if model.meta.get("architecture", {}).get("type") == "unet":
+        from nnsph.neural.cnn import CNNPressure
+
+        return CNNPressure(scene, model)
+    return NeuralPressure(scene, model, backend)

@@ -9,6 +9,11 @@ File content (``torch.save`` of a dict of tensors and JSON values)::
               "feature_spec": {cell_size, kernel, support, pressure_source, rest_density, p0,
                                gamma, feature_order},
               "training": {...}, "dataset_hash": str, "nnsph_version": str, ...}}
+
+The whole-field U-Net (`nnsph.nn.cnn`) uses the same file with ``"architecture": {"type":
+"unet", "c_in", "c_out", "width", "levels", "activation": "silu", "parameters"}`` and
+``"normalization": {"channel_divisors": [C floats], "force_max": float}``; its feature_order
+is the channel list of `nnsph.data.frames.CHANNELS`.
 """
 
 from __future__ import annotations
@@ -107,11 +112,16 @@ def save_model(path, model: MLP, meta: dict) -> Path:
     """
     path = _resolve(path, saving=True)
     norm = meta.get("normalization", {})
-    if len(norm.get("feature_divisors", [])) != model.sizes[0] or not norm.get("force_max", 0) > 0:
-        raise ValueError(f"meta['normalization'] needs {model.sizes[0]} feature_divisors and a positive force_max")
+    if hasattr(model, "spec"):  # the whole-field U-Net (nnsph.nn.cnn)
+        n_in, key, arch = model.c_in, "channel_divisors", model.spec()
+    else:
+        n_in, key, arch = model.sizes[0], "feature_divisors", {"type": "mlp", "layers": list(model.sizes),
+                                                               "activation": "tanh"}
+    if len(norm.get(key, [])) != n_in or not norm.get("force_max", 0) > 0:
+        raise ValueError(f"meta['normalization'] needs {n_in} {key} and a positive force_max")
     if not isinstance(meta.get("feature_spec"), dict):
         raise ValueError("meta['feature_spec'] must be a dict")
-    meta = {**meta, "architecture": {"type": "mlp", "layers": list(model.sizes), "activation": "tanh"}}
+    meta = {**meta, "architecture": arch}
     meta = json.loads(json.dumps(meta))  # plain JSON types only, so loading needs no pickled classes
     payload = {
         "format": FORMAT,
@@ -150,6 +160,8 @@ def load_model(path) -> LoadedModel:
     if not isinstance(meta, dict) or not isinstance(state, dict):
         raise ModelFileError(f"{path}: model file lacks 'meta' or 'state_dict'")
     arch = meta.get("architecture") or {}
+    if arch.get("type") == "unet":
+        return _load_unet(path, meta, state, arch)
     layers = arch.get("layers")
     known = (arch.get("type"), arch.get("activation")) == ("mlp", "tanh")
     if not known or not isinstance(layers, list) or len(layers) < 2:
@@ -165,6 +177,22 @@ def load_model(path) -> LoadedModel:
     if divisors.shape != (layers[0],) or not (divisors > 0).all() or not force_max > 0:
         raise ModelFileError(f"{path}: normalization bounds do not match the {layers[0]} inputs")
     net.eval().requires_grad_(False)  # inference only: no autograd graph even outside inference_mode
+    return LoadedModel(net=net, meta=meta, path=path, input_divisors=divisors, force_max=force_max)
+
+
+def _load_unet(path: Path, meta: dict, state: dict, arch: dict) -> LoadedModel:
+    from nnsph.nn.cnn import UNet
+
+    try:
+        net = UNet(arch["c_in"], arch["c_out"], arch["width"], arch["levels"])
+        net.load_state_dict(state)
+        divisors = torch.tensor(meta["normalization"]["channel_divisors"], dtype=torch.float32)
+        force_max = float(meta["normalization"]["force_max"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ModelFileError(f"{path}: inconsistent model file: {exc}") from None
+    if divisors.shape != (net.c_in,) or not (divisors > 0).all() or not force_max > 0:
+        raise ModelFileError(f"{path}: normalization bounds do not match the {net.c_in} input channels")
+    net.eval().requires_grad_(False)
     return LoadedModel(net=net, meta=meta, path=path, input_divisors=divisors, force_max=force_max)
 
 

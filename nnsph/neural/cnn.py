@@ -1,0 +1,108 @@
+"""The whole-field neural pressure force (issue 8): the U-Net of `nnsph.nn.cnn` in the time step.
+
+A `PressureModel` like `nnsph.neural.pressure.NeuralPressure`, so `nnsph simulate / evaluate /
+bench --model DIR` drive it unchanged. Per step, for the fluid in the simulation's order:
+
+1. density grid and pseudo-pressure grid, as the per-cell model (`GridWorkspace`, thesis 4.1);
+2. the particle weight grid (reverse-bilinear weight sum) and the input channels of
+   `nnsph.data.frames.CHANNELS` ("feature_vector" in the timing table);
+3. one forward pass of the U-Net on the whole grid, times the active mask (exact zeros where
+   the 3x3 pressure neighbourhood is all zero, as the per-cell model's skipped cells), times
+   force_max ("prediction");
+4. bilinear interpolation of the cell forces to the particles (thesis 4.4).
+
+The torch forward pass allocates its activations each call (eager mode); the grid buffers and
+the input tensor are allocated once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from nnsph.data.frames import CHANNELS
+from nnsph.grid.features import GridWorkspace, flag_grid
+from nnsph.grid.transfer import grid_to_particles, particles_to_grid
+from nnsph.nn.cnn import active_mask
+from nnsph.nn.modelfile import LoadedModel, ModelSpecError, check_spec
+from nnsph.scene.config import Scene
+from nnsph.sph.kernel import SUPPORT
+from nnsph.sph.solver import SPHParams
+
+
+def check_cnn_for_scene(meta: dict, scene: Scene) -> list[str]:
+    """Raise `ModelSpecError` unless the U-Net's spec fits `scene` (any grid size fits); notes."""
+    P = SPHParams.from_scene(scene)
+    check_spec(meta, {"cell_size": scene.dx, "kernel": "cubic_spline", "support": SUPPORT * scene.h,
+                      "rest_density": P.rho0, "gamma": P.gamma, "feature_order": list(CHANNELS)})
+    notes = []
+    p0 = float(meta["feature_spec"]["p0"])
+    if not np.isclose(p0, P.B, rtol=1e-6):
+        notes.append(f"pseudo pressure uses the model's p0 = {p0:.6g}; this scene's Tait B is {P.B:.6g}")
+    if meta["feature_spec"].get("pressure_source", "pseudo") != "pseudo":
+        notes.append("model trained on actual pressures; predicting from pseudo pressures (thesis 5.3)")
+    trained = meta.get("training", {}).get("grid_shape")
+    if trained and list(trained) != list(scene.shape):
+        notes.append(f"grid {scene.shape[0]} x {scene.shape[1]}, trained on {trained[0]} x {trained[1]}")
+    return notes
+
+
+class CNNPressure:
+    """Neural `PressureModel` with the whole-field U-Net (see the module docstring)."""
+
+    name = "cnn"
+    fuses_viscosity = False
+
+    def __init__(self, scene: Scene, model: LoadedModel):
+        if getattr(model.net, "c_in", None) != len(CHANNELS):
+            raise ModelSpecError([("architecture", model.meta.get("architecture"), f"U-Net with {len(CHANNELS)} "
+                                                                                   "input channels")])
+        self.notes = check_cnn_for_scene(model.meta, scene)
+        P = SPHParams.from_scene(scene)
+        self.model = model
+        self.m, self.rho0, self.gamma = P.m, P.rho0, P.gamma
+        self.p0 = float(model.meta["feature_spec"]["p0"])
+        self.dx = scene.dx
+        self.force_max = float(model.force_max)
+        self.ws = GridWorkspace(scene.shape, scene.dx, scene.h)
+        self.inp = torch.zeros((1, len(CHANNELS), *scene.shape), dtype=torch.float32)
+        self.inp[0, 1] = torch.from_numpy(flag_grid(scene.solid_mask()))
+        self.div = model.input_divisors[None, :, None, None]
+        self.weight = np.zeros(scene.shape)
+        self.ones = np.ones(0)
+        self.n_active = 0
+        self.active_total = 0
+        self.calls = 0
+
+    def cell_forces(self, inputs: torch.Tensor) -> np.ndarray:
+        """Masked cell forces (nx, ny, 2) [force] for input channels (1, C, nx, ny) (physical units)."""
+        with torch.inference_mode():
+            mask = active_mask(inputs[:, 0])
+            out = self.model.net(inputs / self.div) * mask[:, None]
+        self.n_active = int(mask.sum())
+        self.active_total += self.n_active
+        self.calls += 1
+        f = self.ws.f_grid
+        f[...] = np.moveaxis(out[0].numpy(), 0, -1)
+        f *= self.force_max
+        return f
+
+    def __call__(self, sim, rho_out, p_out, f_out, a_out):
+        ws, x, t = self.ws, sim.x, sim.timers
+        with t.section("density_grid"):
+            ws.density(x, self.m)
+        with t.section("pseudo_pressure_grid"):
+            p_grid = ws.pressure_from_density(x, self.rho0, self.p0, self.gamma, rho_out, p_out)
+        with t.section("feature_vector"):
+            if self.ones.shape[0] != x.shape[0]:
+                self.ones = np.ones(x.shape[0])
+            particles_to_grid(x, self.ones, self.dx, self.weight, ws.scratch)
+            inp = self.inp[0].numpy()
+            inp[0] = p_grid
+            np.divide(ws.rho_grid, self.rho0, out=inp[2])
+            inp[2] -= 1.0
+            inp[3] = self.weight
+        with t.section("prediction"):
+            f_grid = self.cell_forces(self.inp)
+        with t.section("interpolation"):
+            grid_to_particles(f_grid, self.dx, x, f_out)
