@@ -235,3 +235,31 @@ def test_wall_particles_complete_density_and_pressure_at_a_wall():
     np.testing.assert_allclose(p_w[6:13, 7:13], expect, rtol=3e-3)
     np.testing.assert_allclose(p_w[5, 7:13], 0.875 * expect, rtol=1e-2)
     assert p_no[6, 10] < 0.8 * expect and p_no[5, 10] < 0.5 * expect
+
+
+@pytest.mark.parametrize("order", [2, 3])
+def test_gradient_of_the_interpolant_matches_finite_differences_and_linear_fields(order):
+    from nnsph.grid.bspline import grad_interp_bspline
+
+    rng = np.random.default_rng(order)
+    shape, dx = (12, 10), 0.7
+    g = rng.normal(size=shape)
+    x = rng.uniform(2.5 * dx, [(shape[0] - 2.5) * dx, (shape[1] - 2.5) * dx], (200, 2))
+    grad = np.empty((200, 2))
+    grad_interp_bspline(g, dx, x, grad, order)
+    eps = 1e-6
+    fd = np.empty((200, 2))
+    for k in range(2):
+        xp, xm = x.copy(), x.copy()
+        xp[:, k] += eps
+        xm[:, k] -= eps
+        a, b = np.empty(200), np.empty(200)
+        interp_bspline(g, dx, xp, a, order)
+        interp_bspline(g, dx, xm, b, order)
+        fd[:, k] = (a - b) / (2 * eps)
+    assert np.allclose(grad, fd, atol=1e-6)
+    # a linear field has its exact gradient everywhere inside
+    i, j = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
+    lin = np.ascontiguousarray(3.0 * (i + 0.5) * dx - 2.0 * (j + 0.5) * dx)
+    grad_interp_bspline(lin, dx, x, grad, order)
+    assert np.allclose(grad, [3.0, -2.0], atol=1e-9)

@@ -64,6 +64,19 @@ def test_evaluate_cli_with_the_oracle(scene_file, tmp_path):
     assert m["mse20"] < 1e-4
 
 
+def test_evaluate_takes_a_pressure_model_object(tmp_path):
+    from nnsph.neural.pressure import OraclePressure
+    from nnsph.sph.solver import WCSPHPressure
+
+    sc = tiny_scene()
+    m = evaluate(sc, OraclePressure(sc), tmp_path / "o", frames=3, progress=False, video=False)
+    assert m["run"]["solver"] == "oracle" and m["mse20"] < 1e-4
+    wc = WCSPHPressure()
+    wc.model = type("M", (), {"path": "wcsph"})  # what the report names as the model
+    m = evaluate(sc, wc, tmp_path / "w", frames=3, progress=False, video=False)
+    assert m["mse20"] == 0.0 and m["front_deviation"] == 0.0  # the same solver twice: identical runs
+
+
 def test_bench_table_and_json(model_dir, tmp_path):
     res = bench(tiny_scene(), model_dir, steps=5, warmup=2, threads=1)
     assert set(res["wcsph"]) == {label for label, _ in WCSPH_OPS} | {"overall"}

@@ -40,9 +40,10 @@ _SPEC_KEYS = ("cell_size", "kernel", "support", "rest_density", "p0", "gamma")
 def _shard_rows(path: Path) -> int:
     try:
         with h5py.File(path, "r") as f:
-            if not isinstance(f.get("features"), h5py.Dataset):
+            name = "inputs" if isinstance(f.get("inputs"), h5py.Dataset) else "features"  # whole frames / cells
+            if not isinstance(f.get(name), h5py.Dataset):
                 raise DatasetError(f"{path}: missing dataset 'features'")
-            return int(f["features"].shape[0])
+            return int(f[name].shape[0])
     except FileNotFoundError:
         raise DatasetError(f"{path}: shard listed in metadata.json is missing") from None
     except OSError as exc:

@@ -165,6 +165,55 @@ def interp_bspline(g, dx, x, out, order=2):
                     o2[p, k] += w * g3[i, j, k]
 
 
+@njit(inline="always", fastmath=True, cache=True)
+def _dweights_1d(u, order):
+    """Derivatives d/du of the (order + 1) weights of `_weights_1d` (same first node)."""
+    if order == 2:
+        base = int(math.floor(u + 0.5)) - 1
+        f = u - base  # in [0.5, 1.5)
+        return base, -(1.5 - f), -2.0 * (f - 1.0), f - 0.5, 0.0
+    base = int(math.floor(u)) - 1
+    f = u - base  # in [1, 2)
+    d1 = f - 1.0
+    d2 = 2.0 - f
+    return (base, -0.5 * (2.0 - f) ** 2, 1.5 * d1 * d1 - 2.0 * d1, -(1.5 * d2 * d2 - 2.0 * d2), 0.5 * d1 * d1)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def grad_interp_bspline(g, dx, x, out, order=3):
+    """Gradient of the B-spline interpolant of g (nx, ny) at x [n, 2]: out [n, 2] =
+    sum_c g[c] grad w_c(x_p) [units of g / length]; nodes outside the grid dropped. Exact for
+    fields the spline reproduces (linear ones, away from the edges)."""
+    nx, ny = g.shape
+    inv = 1.0 / dx
+    npts = order + 1
+    for p in prange(x.shape[0]):
+        u = x[p, 0] * inv - 0.5
+        v = x[p, 1] * inv - 0.5
+        bi, a0, a1, a2, a3 = _weights_1d(u, order)
+        bj, b0, b1, b2, b3 = _weights_1d(v, order)
+        _, da0, da1, da2, da3 = _dweights_1d(u, order)
+        _, db0, db1, db2, db3 = _dweights_1d(v, order)
+        bi = _clamp_base(bi, nx, order)
+        bj = _clamp_base(bj, ny, order)
+        gx = 0.0
+        gy = 0.0
+        for a in range(npts):
+            i = bi + a
+            if i < 0 or i >= nx:
+                continue
+            wa = _pick(a, a0, a1, a2, a3)
+            dwa = _pick(a, da0, da1, da2, da3)
+            for b in range(npts):
+                j = bj + b
+                if j < 0 or j >= ny:
+                    continue
+                gx += g[i, j] * dwa * _pick(b, b0, b1, b2, b3)
+                gy += g[i, j] * wa * _pick(b, db0, db1, db2, db3)
+        out[p, 0] = gx * inv
+        out[p, 1] = gy * inv
+
+
 def make_scratch(shape, k: int = 1) -> np.ndarray:
     """Scratch for `splat_bspline` on a grid `shape` (nx, ny) with k components per cell."""
     return np.empty((numba.get_num_threads(), int(shape[0]) * int(shape[1]) * int(k)))

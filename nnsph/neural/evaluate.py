@@ -86,7 +86,8 @@ def plot_series(report: dict, out_dir: Path, labels=("WCSPH", "neural")) -> list
 
 def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None = None, threads: int | None = None,
              progress: bool = True, video: bool = True, backend: str = "numba") -> dict:
-    """Run WCSPH and the neural model (`model`: folder, "oracle", or None for the bundled one)
+    """Run WCSPH and the neural model (`model`: folder, "oracle", None for the bundled one, or a
+    `PressureModel` object)
     from the scene's initial state and write into out_dir:
 
     wcsph/ and neural/ (scene.toml + trajectory.h5), metrics.json, kinetic_energy.png,
@@ -101,7 +102,8 @@ def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    pressure_model = neural_pressure_model(scene, model, backend)  # fail on a bad model before any run
+    # a PressureModel object is used as given; otherwise load it (fail on a bad model before any run)
+    pressure_model = model if hasattr(model, "fuses_viscosity") else neural_pressure_model(scene, model, backend)
     ref = simulate(scene, WCSPHPressure(), frames=frames, progress=progress, solver_name="wcsph", threads=threads)
     files = [write_run(out / "wcsph", scene, ref)]
     res = simulate(scene, pressure_model, frames=frames, progress=progress, threads=threads)

@@ -32,7 +32,9 @@ cells (the cell and its four neighbours above w_min). C_D is Tompson's divergenc
 form that matters for a weakly compressible fluid: the fraction by which the velocity field,
 advanced k steps with the predicted forces, compresses the fluid (expansion is not penalised:
 free surfaces and splashes expand). Total cost C = C_F + lambda_D C_D (``div_weight``, default
-1; 0 gives the plain force regression); C_D is not reported on its own scale as C0.
+1; 0 gives the plain force regression). Costs are means over frames of the per-frame values.
+The history also reports C_F relative to the zero-force prediction's C_F on the same frames
+(``*_force_rel``: 1 = no better than predicting no pressure force at all).
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class UNet(nn.Module):
         self.up = nn.ModuleList([nn.ConvTranspose2d(w[k + 1], w[k], 2, stride=2) for k in range(self.levels)])
         self.merge = nn.ModuleList([self._block(2 * w[k], w[k]) for k in range(self.levels)])
         self.head = nn.Conv2d(w[0], self.c_out, 1)
+        nn.init.zeros_(self.head.weight)  # start as the zero-force model (cost 1 in RMS units), not at
+        nn.init.zeros_(self.head.bias)    # random O(1) forces that training first has to unlearn
 
     @staticmethod
     def _block(a: int, b: int) -> nn.Sequential:
@@ -170,8 +174,11 @@ def robust_scales(inputs: np.ndarray, targets: np.ndarray) -> tuple[float, float
 
 
 def channel_divisors(pressure_scale: float) -> list[float]:
-    """Input scaling per channel: pressure / pressure_scale, flag, density x 100 (1% -> 1), weight."""
-    return [float(pressure_scale) or 1.0, 1.0, 0.01, 1.0]
+    """Input scaling per channel: pressure / pressure_scale, flag, density, weight. The density
+    channel rho / rho0 - 1 stays unscaled: it is -1 in empty cells, so scaling up its ~1%
+    variations inside the fluid would turn the air into inputs of -100 (the pseudo pressure
+    already carries the compression, amplified by the EOS)."""
+    return [float(pressure_scale) or 1.0, 1.0, 1.0, 1.0]
 
 
 @dataclass
@@ -253,6 +260,9 @@ def train_cnn(dataset_dir, out_dir, config: CNNConfig = CNNConfig(), *, resume: 
     sched_gamma = (0.05) ** (1.0 / config.epochs)  # learning rate decays 20x over the run
     for group in opt.param_groups:
         group["lr"] = config.learning_rate * sched_gamma ** len(history)
+    zero_net = lambda x: torch.zeros((x.shape[0], 2, *x.shape[2:]))  # noqa: E731  the zero-force reference
+    zero_tr = _evaluate(zero_net, data, tr_idx, div, args, 32)[1]
+    zero_te = _evaluate(zero_net, data, te_idx, div, args, 32)[1] if len(te_idx) else math.nan
     rng = np.random.default_rng(config.seed + 1 + len(history))
     t0 = time.perf_counter()
     start = len(history)
@@ -280,6 +290,7 @@ def train_cnn(dataset_dir, out_dir, config: CNNConfig = CNNConfig(), *, resume: 
             te = _evaluate(net, data, te_idx, div, args, 32) if len(te_idx) else (math.nan,) * 3
             history.append({"epoch": epoch + 1, "train_cost": tr[0], "train_force": tr[1], "train_div": tr[2],
                             "test_cost": te[0], "test_force": te[1], "test_div": te[2],
+                            "train_force_rel": tr[1] / zero_tr, "test_force_rel": te[1] / zero_te,
                             "seconds": time.perf_counter() - te0})
             _atomic_save({"net": net.state_dict(), "opt": opt.state_dict(), "history": history,
                           "config": asdict(config), "dataset_hash": data_hash}, ckpt_path)
