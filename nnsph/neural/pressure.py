@@ -149,6 +149,14 @@ def active_cells_separable(p_grid, row_hit, hit, counts, cells, read):
     return cells[: counts[nx]]
 
 
+@njit(parallel=True, cache=True)
+def zero_rows(f_flat, cells):
+    """f_flat[cells[r]] = 0 for every r: clears the last step's cells instead of the whole grid."""
+    for r in prange(cells.shape[0]):
+        for k in range(f_flat.shape[1]):
+            f_flat[cells[r], k] = 0.0
+
+
 @njit(parallel=True, fastmath=True, cache=True)
 def debias_to_grid(pred, cells, bias, scale, f_flat):
     """f_flat[cells[r]] = (pred[r] - bias[cells[r]]) * scale for the active cells (4.4.1, 4.4).
@@ -197,6 +205,9 @@ class NeuralPressure:
         self._read = np.zeros((nx, ny), dtype=np.uint8)  # cells the step's interpolation reads
         self._all = np.ones((nx, ny), dtype=np.uint8)
         self.bias = self._zero_pressure_outputs()
+        self._written = np.zeros(nx * ny, dtype=np.int64)  # cells holding a force in ws.f_grid
+        self._n_written = 0
+        self.ws.f_grid.fill(0.0)
         self.n_active = 0  # active cells in the last call
         self.active_total = 0  # summed over calls (mean = active_total / calls)
         self.calls = 0
@@ -217,8 +228,11 @@ class NeuralPressure:
             feats = ws.cell_features(p_grid, self.flags, cells)
         with timers.section("prediction"):
             pred = self.mlp.forward(feats, self.pred[: cells.shape[0]])
-            ws.f_grid.fill(0.0)
-            debias_to_grid(pred, cells, self.bias, self.force_max, ws.f_grid.reshape(-1, 2))
+            f_flat = ws.f_grid.reshape(-1, 2)
+            zero_rows(f_flat, self._written[: self._n_written])  # the rest of the grid is zero already
+            debias_to_grid(pred, cells, self.bias, self.force_max, f_flat)
+            self._n_written = cells.shape[0]
+            self._written[: self._n_written] = cells
         self.n_active = int(cells.shape[0])
         self.active_total += self.n_active
         self.calls += 1
