@@ -127,16 +127,13 @@ def cnn_cost(pred: torch.Tensor, targets: torch.Tensor, inputs: torch.Tensor, ve
     fluid = (weight > 0).to(pred.dtype)
     err = ((pred - targets / force_max) ** 2).sum(1)
     c_f = (err * fluid).sum() / fluid.sum().clamp(min=1.0)
-    if div_weight == 0:
-        zero = torch.zeros((), dtype=pred.dtype)
-        return c_f, c_f, zero
     cell_mass = m * weight.clamp(min=W_MIN)[:, None]
     acc = gravity[:, :, None, None] + pred * force_max / cell_mass
     u = velocity + tau * acc * (weight > W_MIN).to(pred.dtype)[:, None]
     inner = interior(weight)
     comp = torch.relu(-tau * divergence(u, dx)) ** 2
-    c_d = (comp * inner).sum() / inner.sum().clamp(min=1.0)
-    return c_f + div_weight * c_d, c_f, c_d
+    c_d = (comp * inner).sum() / inner.sum().clamp(min=1.0)  # reported also when div_weight = 0
+    return (c_f + div_weight * c_d if div_weight else c_f), c_f, c_d
 
 
 @dataclass(frozen=True)
