@@ -4,6 +4,9 @@ Stages, each skipped when its outputs exist and its recorded config matches:
   datasets/model{1,2,3}   `nnsph generate thesis_model{1,2,3}`
   models/model{1,2,3}     `nnsph train` (300 epochs at full scale)
   eval/model{k}/{scene}   `nnsph evaluate` on falling_fluid, resting_fluid, dam_break
+  datasets/cnn, models/cnn, eval/cnn/{scene}
+                          the whole-field U-Net (thesis 8.2, issue 8): `nnsph generate cnn_default
+                          --samples frames`, `nnsph train --arch cnn`, the same evaluations
   bench.json              `nnsph bench dam_break` for every model (thesis Table 6.1)
   report.md, report.html  tables, cost curves, histograms, frame strips, discussion
 """
@@ -18,13 +21,15 @@ import os
 import re
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from rich.console import Console
 
-MODELS = ("model1", "model2", "model3")
+MODELS = ("model1", "model2", "model3")  # the thesis's per-cell models
+CNN = "cnn"  # the whole-field U-Net beside them (issue 8)
+ALL_MODELS = MODELS + (CNN,)
 SCENES = ("falling_fluid", "resting_fluid", "dam_break")
 STRIP_EVERY = {"falling_fluid": 20, "resting_fluid": 40, "dam_break": 40}  # thesis Figures 5.3-5.16
 THESIS_TRAINING = {"model1": (941_260, 29.803), "model2": (4_123_891, 98.169), "model3": (4_273_956, 118.759)}
@@ -40,14 +45,15 @@ class Scale:
     eval_frames: int | None
     bench_steps: int
     video: bool
+    cnn_epochs: int = 12
 
 
 SCALES = {
-    "full": Scale("full", None, 300, None, 300, True),
+    "full": Scale("full", None, 300, None, 300, True, 30),
     # the thesis's data and scenes, 100 epochs: the thesis's cost curves level off by ~150
     # epochs, and 300 epochs of 4-5M samples take about an hour of two shared cores
-    "standard": Scale("standard", None, 100, None, 300, True),
-    "quick": Scale("quick", 24, 4, 60, 50, False),
+    "standard": Scale("standard", None, 100, None, 300, True, 12),
+    "quick": Scale("quick", 24, 4, 60, 50, False, 1),
 }
 
 
@@ -72,6 +78,7 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
     """Run every stage (skipping finished ones) and write out/report.md; returns its path."""
     from nnsph.data.generate import generate, load_config
     from nnsph.neural.evaluate import bench, write_bench_json
+    from nnsph.nn.cnn import CNNConfig
     from nnsph.nn.train import TrainConfig
     from nnsph.scene.config import load_scene
 
@@ -81,17 +88,17 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     train_jobs, eval_jobs = [], []
-    for k, m in enumerate(MODELS, 1):
+    for k, m in enumerate(ALL_MODELS, 1):
         ddir = out / "datasets" / m
-        cfg, _ = load_config(f"thesis_model{k}")
+        cfg, _ = load_config("cnn_default" if m == CNN else f"thesis_model{k}")
         key = {"config": cfg.model_dump(mode="json"), "frames": sc.data_frames}
         if not _done(ddir, key):
             console.rule(f"dataset {m}")
             generate(cfg, ddir, workers=workers, resume=resume or ddir.exists(), frames=sc.data_frames)
             _mark(ddir, key)
         mdir = out / "models" / m
-        tcfg = TrainConfig(epochs=sc.epochs)
-        mkey = {"dataset": key, "train": tcfg.to_json()}
+        tcfg = CNNConfig(epochs=sc.cnn_epochs) if m == CNN else TrainConfig(epochs=sc.epochs)
+        mkey = {"dataset": key, "train": asdict(tcfg) if m == CNN else tcfg.to_json()}
         if not _done(mdir, mkey):
             train_jobs.append((str(ddir), str(mdir), tcfg, mkey))
         for scene_name in SCENES:
@@ -111,11 +118,11 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
         console.print(f"evaluated {job[2]}: front deviation {_fmt(res['front_deviation'])}, "
                       f"mean compression {_fmt(res['model']['density_error_mean'])}")
     bench_path = out / "bench.json"
-    bkey = {"models": [json.loads((out / "models" / m / "stage.json").read_text())["key"] for m in MODELS],
+    bkey = {"models": [json.loads((out / "models" / m / "stage.json").read_text())["key"] for m in ALL_MODELS],
             "steps": sc.bench_steps}
     if not (bench_path.exists() and json.loads(bench_path.read_text()).get("key") == _hash(bkey)):
         console.rule("bench (thesis Table 6.1)")
-        rows = {m: bench(load_scene("dam_break"), out / "models" / m, steps=sc.bench_steps) for m in MODELS}
+        rows = {m: bench(load_scene("dam_break"), out / "models" / m, steps=sc.bench_steps) for m in ALL_MODELS}
         write_bench_json(bench_path, {"key": _hash(bkey), "rows": rows})
     report = write_report(out, sc)
     console.print(f"reproduction ({scale}) done in {time.perf_counter() - t_start:.0f} s: {report}")
@@ -123,8 +130,18 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
 
 
 def _train_job(ddir: str, mdir: str, tcfg, key: dict) -> dict:
+    from nnsph.nn.cnn import CNNConfig, train_cnn
     from nnsph.nn.train import train
 
+    if isinstance(tcfg, CNNConfig):
+        ckpt = Path(mdir) / "checkpoint.pt"
+        res = train_cnn(ddir, mdir, tcfg, resume=ckpt.exists(), show_progress=False, threads=1)
+        last = res.history[-1] if res.history else {}
+        info = {"seconds": res.seconds, "n_train": res.n_train, "n_test": res.n_test,
+                "test_cost": last.get("test_cost", float("nan")), "test_force_rel": last.get("test_force_rel"),
+                "samples_per_s": res.n_train * res.epochs_this_run / max(res.seconds, 1e-9)}
+        _mark(Path(mdir), key, info)
+        return info
     old = _json(Path(mdir) / "stage.json")
     if old and (Path(mdir) / "model.pt").exists() and _epochs_trained(Path(mdir)) >= tcfg.epochs:
         # a finished, longer training of the same data (e.g. full scale) serves a shorter scale
@@ -188,7 +205,7 @@ def _strip(edir: Path, scene_name: str) -> Path:
 
 def _load_metrics(out: Path) -> dict:
     res = {}
-    for m in MODELS:
+    for m in ALL_MODELS:
         for s in SCENES:
             f = out / "eval" / m / s / "metrics.json"
             if f.exists():
@@ -246,18 +263,22 @@ def write_report(out: Path, sc: Scale) -> Path:
     L += ["## Datasets and training", "",
           "| model | dataset | samples (ours) | samples (thesis) | train / test samples | epochs | training time (ours) | thesis | ours samples/s |",
           "|---|---|---|---|---|---|---|---|---|"]
-    for m in MODELS:
+    for m in ALL_MODELS:
         meta = _json(out / "datasets" / m / "metadata.json")
         st = _json(out / "models" / m / "stage.json")
-        ns, tmin = THESIS_TRAINING[m]
-        if meta and st:
+        ns, tmin = THESIS_TRAINING.get(m, (0, math.nan))
+        if meta and st and m == CNN:
+            L.append(f"| {m} (U-Net) | {meta.get('name')} (whole frames) | {meta['counts']['samples']:,} frames | - | "
+                     f"{st.get('n_train', 0):,} / {st.get('n_test', 0):,} frames | {_epochs_trained(out / 'models' / m)} | "
+                     f"{st.get('seconds', 0) / 60:.2f} min | - | {st.get('samples_per_s', 0):,.1f} frames/s |")
+        elif meta and st:
             epochs = _epochs_trained(out / "models" / m)
             L.append(f"| {m} | {meta.get('name')} ({meta.get('pressure_source')}) | {meta['counts']['samples']:,} | {ns:,} | "
                      f"{st.get('n_train', 0):,} / {st.get('n_test', 0):,} | {epochs} | "
                      f"{st.get('seconds', 0) / 60:.2f} min | {tmin:.1f} min (300 epochs) | {st.get('samples_per_s', 0):,.0f} |")
     L += ["", "Thesis rate: 941k x 300 / 29.8 min = 158k samples/s (model 1); 210k (model 2); 180k (model 3).", ""]
-    L += ["### Cost curves (thesis Figures 5.2, 5.7, 5.13)", ""]
-    for m in MODELS:
+    L += ["### Cost curves (thesis Figures 5.2, 5.7, 5.13; the U-Net's in its own units)", ""]
+    for m in ALL_MODELS:
         if (out / "models" / m / "cost.png").exists():
             L.append(f"![{m} cost](models/{m}/cost.png)")
     L += ["", "### Pressure histograms (thesis Figure 5.12)", "", "![histograms](figures/pressure_hist.png)", ""]
@@ -269,12 +290,12 @@ def write_report(out: Path, sc: Scale) -> Path:
           "chamfer = mean Chamfer distance [cells]; in_solids / escaped = particle counts.", "",
           "| scene | run | " + " | ".join(METRIC_KEYS) + " |", "|---|---|" + "---|" * len(METRIC_KEYS)]
     for s in SCENES:
-        ref = next((metrics[(m, s)] for m in MODELS if (m, s) in metrics), None)
+        ref = next((metrics[(m, s)] for m in ALL_MODELS if (m, s) in metrics), None)
         if ref is None:
             continue
         L.append(f"| {s} | WCSPH | " + " | ".join(_fmt(scalar(ref, "reference", k)) if k not in ("front_deviation", "mse20", "chamfer_mean") else "0"
                                                  for k in METRIC_KEYS) + " |")
-        for m in MODELS:
+        for m in ALL_MODELS:
             if (m, s) in metrics:
                 r = metrics[(m, s)]
                 L.append(f"| {s} | {m} | " + " | ".join(_fmt(scalar(r, "model", k)) for k in METRIC_KEYS) + " |")
@@ -283,7 +304,7 @@ def write_report(out: Path, sc: Scale) -> Path:
     L += _quality_bars(metrics)
     # strips
     L += ["## Frame strips (WCSPH above, model below; thesis Figures 5.3-5.5, 5.8-5.10, 5.14-5.16)", ""]
-    for m in MODELS:
+    for m in ALL_MODELS:
         for s in SCENES:
             if (out / "eval" / m / s / "strip.png").exists():
                 L += [f"**{m}, {s}**", "", f"![{m} {s}](eval/{m}/{s}/strip.png)", ""]
@@ -301,6 +322,8 @@ def write_report(out: Path, sc: Scale) -> Path:
 
 def _epochs_trained(mdir: Path) -> int:
     """Epochs in the model's history (a resumed run with fewer epochs keeps its longer history)."""
+    if (mdir / "history.json").exists():  # the U-Net's
+        return len(json.loads((mdir / "history.json").read_text()))
     f = mdir / "history.csv"
     return max(len(f.read_text().strip().splitlines()) - 1, 0) if f.exists() else 0
 
@@ -329,7 +352,7 @@ def _quality_bars(metrics: dict) -> list[str]:
     L = ["## Quality bars (bundled-model criteria)", "",
          "| model | in_solids = escaped = 0 | resting rest_speed < 1% of dam-break peak mean speed | dam front_deviation <= 10% | falling ejected <= WCSPH + 2 pts | mean density error <= 2x WCSPH (all scenes) |",
          "|---|---|---|---|---|---|"]
-    for m in MODELS:
+    for m in ALL_MODELS:
         if not all((m, s) in metrics for s in SCENES):
             continue
         rows = {s: metrics[(m, s)] for s in SCENES}
@@ -390,6 +413,14 @@ def _discussion(out: Path, metrics: dict) -> list[str]:
              f"model 3 is worse than model 2 on the density error of {', '.join(worse) or 'neither'} of falling fluid / dam break. "
              + ("Mixed results, as in the thesis: calmer at rest, worse in motion." if r3 < r2 and worse
                 else "The thesis's mixed result is not reproduced in this form."))
+    if all((CNN, s) in metrics for s in SCENES):
+        d = {s: (mv(CNN, s, "density_error_mean"), mv("model3", s, "density_error_mean")) for s in SCENES}
+        less = [s for s in SCENES if d[s][0] < d[s][1]]
+        fc, f3 = mv(CNN, "dam_break", "front_deviation"), mv("model3", "dam_break", "front_deviation")
+        L.append(f"- **Whole-field U-Net (thesis 8.2, issue 8):** mean density error below model 3's on {len(less)} of 3 "
+                 f"scenes ({', '.join(less) or 'none'}); dam-break front deviation {_fmt(fc)} vs model 3's {_fmt(f3)}. "
+                 + ("Predicting the whole field at once helps on both." if len(less) >= 2 and fc <= f3
+                    else "Predicting the whole field at once does not, on these numbers, beat the per-cell model on both."))
     return L + [""]
 
 

@@ -20,6 +20,9 @@ def test_reproduce_quick_writes_report_and_resumes(tmp_path):
                  "Quality bars", "Table 6.1", "Discussion"):
         assert part in md, part
     assert "data:image/png;base64" in (out / "report.html").read_text()
+    # the whole-field U-Net (issue 8) has its column beside the thesis models
+    assert "| dam_break | cnn |" in md and "(U-Net)" in md and "ours (cnn)" in md and "Whole-field U-Net" in md
+    assert (out / "models" / "cnn" / "model.pt").exists() and (out / "datasets" / "cnn" / "metadata.json").exists()
     for m in ("model1", "model2", "model3"):
         assert (out / "models" / m / "model.pt").exists() and (out / "models" / m / "cost.png").exists()
         for s in ("falling_fluid", "resting_fluid", "dam_break"):
