@@ -3,7 +3,7 @@ instead of per-cell force regression, with and without a network.
 
 Models, all with WCSPH artificial viscosity and the shared step (collision enforcement):
 
-- ``grid_eos`` (no network): cubic B-spline density grid of the fluid and the static boundary
+- ``grid_eos`` (no network; `nnsph.neural.grid_pressure`, ``--model grid_eos``): cubic B-spline density grid of the fluid and the static boundary
   particles, rho_c = sum_j m_j w_c(x_j) / dx^2 (partition of unity: a rest lattice reads
   exactly m / dx^2 = rho_rest at any offset), clamped Tait EOS on the grid
   p_c = max(0, B ((rho_c / rho_rest)^gamma - 1)), and the energy-consistent force
@@ -32,44 +32,24 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from numba import njit, prange
-
-from nnsph.grid.bspline import grad_interp_bspline, interp_bspline, make_scratch, splat_bspline
+from nnsph.grid.bspline import grad_interp_bspline, interp_bspline, splat_bspline
 from nnsph.grid.features import flag_grid
 from nnsph.neural.evaluate import evaluate
+from nnsph.neural.grid_pressure import ORDER, GridEOSPressure, eos_on_grid
 from nnsph.run import simulate
 from nnsph.scene.config import load_scene, scene_from_dict
 from nnsph.scene.generator import random_falling_scene
-from nnsph.sph.solver import SPHParams
-
-ORDER = 3
 
 
-@njit(parallel=True, fastmath=True, cache=True)
-def _eos_grid(rho, rho_rest, B, gamma, p):
-    nx, ny = rho.shape
-    for i in prange(nx):
-        for j in range(ny):
-            p[i, j] = max(B * ((rho[i, j] / rho_rest) ** gamma - 1.0), 0.0)
-
-
-class GridPressure:
-    """Energy-form grid pressure force; p_c from the grid EOS, or from `predict(features)`."""
-
-    fuses_viscosity = False
+class GridPressure(GridEOSPressure):
+    """`GridEOSPressure` with p_c from the grid EOS, from `predict(features)` (p_c / B), or both
+    (residual=True: EOS + prediction)."""
 
     def __init__(self, scene, name="grid_eos", predict=None, residual=False):
+        super().__init__(scene)
         self.name = name
-        self.P = P = SPHParams.from_scene(scene)
-        self.dx, self.shape = scene.dx, scene.shape
-        self.rho_rest = P.m / self.dx**2
-        self.scr = make_scratch(self.shape)
-        self.flags = flag_grid(scene.solid_mask())
         self.predict, self.residual = predict, residual
-        self.rho_b = None
-        self.rho = np.zeros(self.shape)
-        self.p = np.zeros(self.shape)
-        self.grad = None
+        self.flags = flag_grid(scene.solid_mask())
 
         class _M:  # what `evaluate` reports as the model path
             path = name
@@ -77,32 +57,28 @@ class GridPressure:
         self.model = _M
 
     def density(self, x, xb):
-        P = self.P
-        if self.rho_b is None:
-            self.rho_b = np.zeros(self.shape)
-            splat_bspline(xb, np.full(len(xb), P.mb / self.dx**2), self.dx, self.rho_b, self.scr, ORDER)
-        fluid = np.zeros(self.shape)
-        splat_bspline(x, np.full(len(x), P.m / self.dx**2), self.dx, fluid, self.scr, ORDER)
-        return fluid + self.rho_b, fluid / self.rho_rest  # density, fluid weight
+        """(density grid, fluid weight per cell) for the data generation."""
+        rho = self.density_grid(x, xb).copy()
+        return rho, (rho - self.rho_b) / self.rho_rest
 
     def __call__(self, sim, rho_out, p_out, f_out, a_out):
+        if self.predict is None:
+            return super().__call__(sim, rho_out, p_out, f_out, a_out)
         P = self.P
-        rho, wf = self.density(sim.x, sim.xb)
-        if self.predict is None or self.residual:
-            _eos_grid(rho, self.rho_rest, P.B, P.gamma, self.p)
+        rho = self.density_grid(sim.x, sim.xb)
+        wf = (rho - self.rho_b) / self.rho_rest
+        if self.residual:
+            eos_on_grid(rho, self.rho_rest, P.B, P.gamma, self.rho_scale, self.p, self.phi)
         else:
             self.p[:] = 0.0
-        if self.predict is not None:
-            sel = wf > 0.05
-            q = self.predict(features(rho, self.rho_rest, self.flags)[sel]) * P.B
-            self.p[sel] = np.maximum(self.p[sel] + q if self.residual else q, 0.0)
-        rho_sph = rho * (P.rho0 / self.rho_rest)
-        phi = np.ascontiguousarray(np.where(rho_sph > 0, self.p / np.maximum(rho_sph, 1e-12), 0.0))
-        if self.grad is None or self.grad.shape != f_out.shape:
-            self.grad = np.empty_like(f_out)
-        grad_interp_bspline(phi, self.dx, sim.x, self.grad, ORDER)
+        sel = wf > 0.05
+        q = self.predict(features(rho, self.rho_rest, self.flags)[sel]) * P.B
+        self.p[sel] = np.maximum(self.p[sel] + q if self.residual else q, 0.0)
+        self.phi[:] = np.where(rho > 0, self.p / np.maximum(rho * self.rho_scale, 1e-12), 0.0)
+        grad_interp_bspline(self.phi, self.dx, sim.x, self.grad, ORDER)
         np.multiply(self.grad, -P.m, out=f_out)
-        interp_bspline(rho_sph, self.dx, sim.x, rho_out, ORDER)
+        interp_bspline(rho, self.dx, sim.x, rho_out, ORDER)
+        rho_out *= self.rho_scale
         interp_bspline(self.p, self.dx, sim.x, p_out, ORDER)
 
 
@@ -159,7 +135,7 @@ def make_data(frames: int):
             rho, wf = gp.density(sim.x, sim.xb)
             sel = wf > 0.05
             X.append(features(rho, gp.rho_rest, gp.flags)[sel].astype(np.float32))
-            Y.append((target_pressure(sim, P, sc.dx, sc.shape, gp.scr) / P.B)[sel].astype(np.float32))
+            Y.append((target_pressure(sim, P, sc.dx, sc.shape, gp.scratch) / P.B)[sel].astype(np.float32))
             R.append(np.maximum((rho[sel] / gp.rho_rest) ** P.gamma - 1.0, 0.0).astype(np.float32))
 
         simulate(sc, frames=frames, progress=False, on_frame=cb, threads=1)

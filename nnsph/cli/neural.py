@@ -9,7 +9,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-MODEL_HELP = 'Trained model folder (or model.pt); "oracle" replays the ground-truth cell forces; default: the bundled model.'
+MODEL_HELP = ('Trained model folder (or model.pt); presets: "oracle" replays the ground-truth cell forces, '
+              '"grid_eos" is the network-free grid-pressure baseline, "thesis" the bundled thesis model 3; '
+              'default: the bundled model.')
 
 
 def _load_scene(console: Console, scene: str, overrides: list[str]):

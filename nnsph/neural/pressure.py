@@ -50,6 +50,7 @@ from nnsph.sph.kernel import SUPPORT
 from nnsph.sph.solver import SPHParams, Timers, WCSPHPressure
 
 ORACLE = "oracle"  # --model value that selects `OraclePressure`
+THESIS = "thesis"  # --model preset: the bundled thesis-faithful model (thesis model 3)
 _QUANTITY_ALIASES = {"p": "pressure", "pressure": "pressure", "flag": "flag"}
 _OFF = Timers()  # disabled timers: sections are no-ops
 
@@ -282,12 +283,20 @@ def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
     """The pressure model for `nnsph simulate --solver neural --model DIR`.
 
     model_dir: a model folder or model.pt (a per-cell MLP gives `NeuralPressure`, a U-Net
-    `nnsph.neural.cnn.CNNPressure`); "oracle" for `OraclePressure`; None for the bundled
+    `nnsph.neural.cnn.CNNPressure`); presets "oracle" (`OraclePressure`), "grid_eos" (the
+    network-free `nnsph.neural.grid_pressure.GridEOSPressure`), "thesis" (the bundled thesis
+    model 3); None for the bundled
     model (nnsph/pretrained/model.pt). Raises `ModelFileError` (no or bad model file) or
     `ModelSpecError` (model does not fit the scene), both ValueErrors with a readable message.
     """
     if model_dir is not None and str(model_dir) == ORACLE:
         return OraclePressure(scene)
+    if model_dir is not None and str(model_dir) == "grid_eos":
+        from nnsph.neural.grid_pressure import GridEOSPressure
+
+        return GridEOSPressure(scene)
+    if model_dir is not None and str(model_dir) == THESIS:
+        model_dir = None  # the bundled model is the thesis's model 3
     if model_dir is None:
         model_dir = bundled_model_path()
         if not model_dir.is_file():
