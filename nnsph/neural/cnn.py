@@ -24,6 +24,7 @@ from nnsph.data.frames import CHANNELS
 from nnsph.grid.features import GridWorkspace, flag_grid
 from nnsph.grid.transfer import grid_to_particles, particles_to_grid
 from nnsph.nn.cnn import active_mask
+from nnsph.neural.pressure import GridModel, stiffness_notes
 from nnsph.nn.modelfile import LoadedModel, ModelSpecError, check_spec
 from nnsph.scene.config import Scene
 from nnsph.sph.kernel import SUPPORT
@@ -35,44 +36,29 @@ def check_cnn_for_scene(meta: dict, scene: Scene) -> list[str]:
     P = SPHParams.from_scene(scene)
     check_spec(meta, {"cell_size": scene.dx, "kernel": "cubic_spline", "support": SUPPORT * scene.h,
                       "rest_density": P.rho0, "gamma": P.gamma, "feature_order": list(CHANNELS)})
-    notes = []
-    p0 = float(meta["feature_spec"]["p0"])
-    if not np.isclose(p0, P.B, rtol=1e-6):
-        notes.append(f"pseudo pressure uses the model's p0 = {p0:.6g}; this scene's Tait B is {P.B:.6g}")
-    if meta["feature_spec"].get("pressure_source", "pseudo") != "pseudo":
-        notes.append("model trained on actual pressures; predicting from pseudo pressures (thesis 5.3)")
+    notes = stiffness_notes(meta["feature_spec"], P)
     trained = meta.get("training", {}).get("grid_shape")
     if trained and list(trained) != list(scene.shape):
         notes.append(f"grid {scene.shape[0]} x {scene.shape[1]}, trained on {trained[0]} x {trained[1]}")
     return notes
 
 
-class CNNPressure:
+class CNNPressure(GridModel):
     """Neural `PressureModel` with the whole-field U-Net (see the module docstring)."""
 
     name = "cnn"
-    fuses_viscosity = False
 
     def __init__(self, scene: Scene, model: LoadedModel):
         if getattr(model.net, "c_in", None) != len(CHANNELS):
             raise ModelSpecError([("architecture", model.meta.get("architecture"), f"U-Net with {len(CHANNELS)} "
                                                                                    "input channels")])
-        self.notes = check_cnn_for_scene(model.meta, scene)
-        P = SPHParams.from_scene(scene)
-        self.model = model
-        self.m, self.rho0, self.gamma = P.m, P.rho0, P.gamma
-        self.p0 = float(model.meta["feature_spec"]["p0"])
-        self.dx = scene.dx
-        self.force_max = float(model.force_max)
+        self._setup(scene, model, check_cnn_for_scene(model.meta, scene))
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h)
         self.inp = torch.zeros((1, len(CHANNELS), *scene.shape), dtype=torch.float32)
         self.inp[0, 1] = torch.from_numpy(flag_grid(scene.solid_mask()))
         self.div = model.input_divisors[None, :, None, None]
         self.weight = np.zeros(scene.shape)
         self.ones = np.ones(0)
-        self.n_active = 0
-        self.active_total = 0
-        self.calls = 0
 
     def cell_forces(self, inputs: torch.Tensor) -> np.ndarray:
         """Masked cell forces (nx, ny, 2) [force] for input channels (1, C, nx, ny) (physical units)."""

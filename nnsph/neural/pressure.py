@@ -67,6 +67,39 @@ def _parse_feature(name: str) -> tuple[str, int, int]:
     return _QUANTITY_ALIASES.get(quantity, quantity), int(di), int(dj)
 
 
+def stiffness_notes(spec: dict, P: SPHParams) -> list[str]:
+    """Notes on a model's pseudo-pressure stiffness p0 vs the scene's Tait B, and on its pressure source."""
+    notes = []
+    p0 = float(spec["p0"])
+    if not np.isclose(p0, P.B, rtol=1e-6):
+        notes.append(f"pseudo pressure uses the model's p0 = {p0:.6g}; this scene's Tait B is {P.B:.6g}")
+    if spec.get("pressure_source", "pseudo") != "pseudo":
+        notes.append(f"model trained on {spec['pressure_source']} pressures; predicting from pseudo pressures "
+                     "(thesis 5.3)")
+    return notes
+
+
+class GridModel:
+    """What the grid-based neural pressure models share: the loaded model, the scene's SPH
+    constants and the model's pseudo-pressure stiffness p0 (thesis 4.1.2)."""
+
+    name = "neural"
+    fuses_viscosity = False
+
+    def _setup(self, scene: Scene, model: LoadedModel, notes: list[str]) -> SPHParams:
+        P = SPHParams.from_scene(scene)
+        self.notes = notes
+        self.model = model
+        self.m, self.rho0, self.gamma = P.m, P.rho0, P.gamma
+        self.p0 = float(model.meta["feature_spec"]["p0"])
+        self.dx = scene.dx
+        self.force_max = float(model.force_max)
+        self.n_active = 0  # active cells in the last call
+        self.active_total = 0  # summed over calls (mean = active_total / calls)
+        self.calls = 0
+        return P
+
+
 def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
     """Raise `ModelSpecError` unless the model's feature spec fits `scene`; returns notes.
 
@@ -86,13 +119,7 @@ def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
         same = False
     if not same:
         raise ModelSpecError([("feature_order", order, list(FEATURE_ORDER))])
-    notes = []
-    p0 = float(spec["p0"])
-    if not np.isclose(p0, P.B, rtol=1e-6):
-        notes.append(f"pseudo pressure uses the model's p0 = {p0:.6g}; this scene's Tait B is {P.B:.6g}")
-    if spec.get("pressure_source", "pseudo") != "pseudo":
-        notes.append(f"model trained on {spec['pressure_source']} pressures; predicting from pseudo pressures "
-                     "(thesis 5.3)")
+    notes = stiffness_notes(spec, P)
     return notes
 
 
@@ -172,7 +199,7 @@ def debias_to_grid(pred, cells, bias, scale, f_flat):
         f_flat[c, 1] = (np.float64(pred[r, 1]) - bias[c, 1]) * scale
 
 
-class NeuralPressure:
+class NeuralPressure(GridModel):
     """Neural `PressureModel` (thesis 4.4): grids -> features -> network -> particle forces.
 
     backend: "numba" (fused MLP, default) or "torch" (see `nnsph.neural.mlp`); method: grid
@@ -181,20 +208,11 @@ class NeuralPressure:
     feature_vector, prediction (network + bias removal), interpolation.
     """
 
-    name = "neural"
-    fuses_viscosity = False
-
     def __init__(self, scene: Scene, model: LoadedModel, backend: str = "numba", method: str = "scatter"):
         sizes = model.net.sizes
         if (sizes[0], sizes[-1]) != (len(FEATURE_ORDER), 2):
             raise ModelSpecError([("architecture", list(sizes), f"{len(FEATURE_ORDER)} inputs, 2 outputs")])
-        self.notes = check_model_for_scene(model.meta, scene)
-        P = SPHParams.from_scene(scene)
-        self.model = model
-        self.m, self.rho0, self.gamma = P.m, P.rho0, P.gamma
-        self.p0 = float(model.meta["feature_spec"]["p0"])
-        self.dx = scene.dx
-        self.force_max = float(model.force_max)
+        self._setup(scene, model, check_model_for_scene(model.meta, scene))
         nx, ny = scene.shape
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, method)
         self.flags = flag_grid(scene.solid_mask())
@@ -209,9 +227,6 @@ class NeuralPressure:
         self._written = np.zeros(nx * ny, dtype=np.int64)  # cells holding a force in ws.f_grid
         self._n_written = 0
         self.ws.f_grid.fill(0.0)
-        self.n_active = 0  # active cells in the last call
-        self.active_total = 0  # summed over calls (mean = active_total / calls)
-        self.calls = 0
 
     def _zero_pressure_outputs(self) -> np.ndarray:
         """Network outputs float32 [nx * ny, 2] of every cell with all nine pressures zero (4.4.1)."""
