@@ -75,10 +75,7 @@ class CNNPressure(GridModel):
 
     def __call__(self, sim, rho_out, p_out, f_out, a_out):
         ws, x, t = self.ws, sim.x, sim.timers
-        with t.section("density_grid"):
-            ws.density(x, self.m)
-        with t.section("pseudo_pressure_grid"):
-            p_grid = ws.pressure_from_density(x, self.rho0, self.p0, self.gamma, rho_out, p_out)
+        p_grid = self.pseudo_pressure_grid(sim, rho_out, p_out)
         with t.section("feature_vector"):
             if self.ones.shape[0] != x.shape[0]:
                 self.ones = np.ones(x.shape[0])

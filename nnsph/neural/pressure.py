@@ -99,6 +99,15 @@ class GridModel:
         self.calls = 0
         return P
 
+    def pseudo_pressure_grid(self, sim, rho_out, p_out) -> np.ndarray:
+        """Step 1 of the neural pressure force (thesis 4.1.1, 4.1.2), timed as in Table 6.1: the
+        density grid, density and pseudo pressure at the particles (rho_out, p_out), and the
+        pseudo-pressure grid (returned, a view of the workspace's); needs `self.ws`."""
+        with sim.timers.section("density_grid"):
+            self.ws.density(sim.x, self.m)
+        with sim.timers.section("pseudo_pressure_grid"):
+            return self.ws.pressure_from_density(sim.x, self.rho0, self.p0, self.gamma, rho_out, p_out)
+
 
 def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
     """Raise `ModelSpecError` unless the model's feature spec fits `scene`; returns notes.
@@ -255,11 +264,8 @@ class NeuralPressure(GridModel):
         return ws.f_grid
 
     def __call__(self, sim, rho_out, p_out, f_out, a_out):
-        ws, x, t = self.ws, sim.x, sim.timers
-        with t.section("density_grid"):
-            ws.density(x, self.m)
-        with t.section("pseudo_pressure_grid"):
-            p_grid = ws.pressure_from_density(x, self.rho0, self.p0, self.gamma, rho_out, p_out)
+        x, t = sim.x, sim.timers
+        p_grid = self.pseudo_pressure_grid(sim, rho_out, p_out)
         with t.section("feature_vector"):
             mark_read_cells(x, self.dx, self._read)
         f_grid = self.cell_forces(p_grid, t, self._read)
