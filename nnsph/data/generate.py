@@ -88,6 +88,9 @@ class GenerateConfig(_Strict):
     name: str = ""
     pressure_source: Literal["pseudo", "actual"] = "pseudo"
     samples: Literal["cells", "frames"] = "cells"  # per-cell rows (thesis) or whole frames (nnsph.data.frames)
+    # std of a Gaussian displacement [cells] of every particle before a frame's features and targets are
+    # computed (both from the displaced state): training on disturbed states for rollouts (issue 7)
+    position_noise: float = Field(0.0, ge=0.0, le=0.5)
     frames: int | None = Field(None, ge=1, le=100_000, description="override every scene's frame count")
     p0: float | Literal["auto"] = "auto"   # pseudo-pressure stiffness; auto: Tait B of the first source
     source: tuple[Source, ...] = Field(..., min_length=1)
@@ -110,6 +113,7 @@ class SimTask:
     p0: float
     sim_ids: tuple[int, ...]
     samples: str = "cells"
+    position_noise: float = 0.0
 
     @property
     def shard(self) -> str:
@@ -189,7 +193,8 @@ def plan(cfg: GenerateConfig, frames: int | None = None, samples: str | None = N
             i = len(tasks)
             ids = tuple(i * len(rotations) + r for r in range(len(rotations)))
             tasks.append(SimTask(i, scene_to_toml(_with_gravity(scene, mult)), label, seed, mult, rotations,
-                                 frames or cfg.frames, cfg.pressure_source, p0, ids, samples or cfg.samples))
+                                 frames or cfg.frames, cfg.pressure_source, p0, ids, samples or cfg.samples,
+                                 cfg.position_noise))
     return tasks
 
 
@@ -203,9 +208,11 @@ class FrameFeatures:
         from nnsph.sph.solver import SPHParams
 
         self.P = SPHParams.from_scene(scene)
+        self.scene = scene
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, n=n)
         self.flags = flag_grid(scene.solid_mask())
         self.task = task
+        self.rng = np.random.default_rng(task.index)
         self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.p_max = 0.0
         self.f_max = 0.0
@@ -219,8 +226,23 @@ class FrameFeatures:
             p_grid = ws.pressure_grid(sim.x, sim.p)
         return p_grid, ws.forces_to_grid(sim.x, sim.f_p)
 
+    def disturbed(self, sim):
+        """The state with every particle displaced by N(0, position_noise^2) cells (kept inside the
+        domain, out of solids), WCSPH density, pressure and forces recomputed there."""
+        from nnsph.sph.solver import WCSPHPressure, make_simulation
+
+        P = self.P
+        x = sim.x + self.rng.normal(0.0, self.task.position_noise * P.dx, sim.x.shape)
+        x = np.clip(x, 1e-6, [P.width - 1e-6, P.height - 1e-6])
+        cell = np.floor(x / P.dx).astype(int)
+        solid = self.scene.solid_mask()[cell[:, 0], cell[:, 1]]
+        x[solid] = sim.x[solid]  # a displacement into a solid is undone
+        d = make_simulation(self.scene, WCSPHPressure(), x0=x, v0=sim.v)
+        d.prepare()
+        return d
+
     def __call__(self, frame: int, sim) -> None:
-        p_grid, f_grid = self.grids(sim)
+        p_grid, f_grid = self.grids(self.disturbed(sim) if self.task.position_noise > 0 else sim)
         for r, sid in zip(self.task.rotations, self.task.sim_ids):
             pg = np.ascontiguousarray(rotate_grid(p_grid, r))
             fl = np.ascontiguousarray(rotate_grid(self.flags, r))
