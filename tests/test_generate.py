@@ -150,3 +150,29 @@ def test_generate_list_and_bad_config(tmp_path):
     bad.write_text('[[source]]\nscene = "dam_break"\n[augment]\nrotations = [45]\n')
     r = runner.invoke(app, ["generate", str(bad), "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "augment.rotations" in r.output
+
+
+def test_position_noise_records_disturbed_states_consistently():
+    """Features and targets both come from the displaced state: its pseudo-pressure grid and its
+    own WCSPH forces (total force = sum of the cell targets), and they differ from the undisturbed."""
+    sc = scene_from_dict(rotated_scene_dict(0))
+    plain = FrameFeatures(sc, task_for(sc), 96)
+    noisy = FrameFeatures(sc, SimTask(0, scene_to_toml(sc), "t", None, 1.0, (0,), None, "pseudo", sc.stiffness(),
+                                      (0,), "cells", 0.05), 96)
+    seen = []
+
+    def cb(frame, sim):
+        plain(frame, sim)
+        d = noisy.disturbed(sim)
+        assert not np.allclose(np.sort(d.x, axis=0), np.sort(sim.x, axis=0))
+        assert np.abs(d.x - sim.x[d.ids]).max() < 0.5  # d.ids: slot -> index into the x0 it was given
+        _, f_grid = noisy.grids(d)
+        seen.append((f_grid.reshape(-1, 2).sum(0), d.f_p.sum(0)))
+
+    simulate(sc, frames=3, progress=False, on_frame=cb)
+    for grid_total, particle_total in seen:
+        assert np.allclose(grid_total, particle_total, rtol=1e-9, atol=1e-6 * np.abs(particle_total).max())
+    with pytest.raises(Exception, match="position_noise"):
+        from nnsph.data.generate import GenerateConfig
+
+        GenerateConfig.model_validate({"source": [{"scene": "dam_break"}], "position_noise": 0.9})
