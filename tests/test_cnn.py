@@ -167,3 +167,18 @@ def test_train_cli_cnn_on_a_cell_dataset_is_a_clear_error(tmp_path):
 def test_generate_cli_samples_option(tmp_path):
     r = runner.invoke(app, ["generate", "thesis_model1", "--out", str(tmp_path / "d"), "--samples", "grids"])
     assert r.exit_code == 2 and "cells or frames" in r.output
+
+
+def test_cnn_training_resumes_with_more_epochs(frames_dir, tmp_path):
+    out = tmp_path / "m"
+    args = ["train", str(frames_dir), "--out", str(out), "--arch", "cnn", "--width", "4", "--batch-size", "4",
+            "--no-progress"]
+    r = runner.invoke(app, args + ["--epochs", "1"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["train", str(frames_dir), "--out", str(out), "--arch", "cnn", "--resume", "--epochs", "2",
+                            "--no-progress"])
+    assert r.exit_code == 0, r.output
+    hist = (out / "history.json").read_text()
+    assert hist.count('"epoch"') == 2 and "(1 this run)" in r.output
+    r = runner.invoke(app, args + ["--epochs", "3"])  # no --resume over an existing checkpoint
+    assert r.exit_code == 1 and "--resume" in r.output

@@ -89,15 +89,16 @@ def train_command(
 def _train_cnn(dataset, out, epochs, seed, batch_size, lr, width, div_weight, lookahead, resume, threads,
                progress) -> None:
     from nnsph.data.dataset import DatasetError
-    from nnsph.nn.cnn import CNNConfig, train_cnn
+    from nnsph.nn.cnn import CNNConfig, read_cnn_checkpoint_config, train_cnn
     from nnsph.nn.modelfile import ModelFileError
     from nnsph.nn.train import TrainError
 
     console = Console(soft_wrap=True)
     overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "width": width,
                  "div_weight": div_weight, "lookahead_steps": lookahead}
-    try:
-        config = CNNConfig(**{k: v for k, v in overrides.items() if v is not None})
+    base = (read_cnn_checkpoint_config(out) if resume else None) or CNNConfig()  # --resume: options left out
+    try:                                                                           # come from the checkpoint
+        config = replace(base, **{k: v for k, v in overrides.items() if v is not None})
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     try:

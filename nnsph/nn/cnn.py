@@ -43,7 +43,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -134,6 +134,14 @@ def cnn_cost(pred: torch.Tensor, targets: torch.Tensor, inputs: torch.Tensor, ve
     comp = torch.relu(-tau * divergence(u, dx)) ** 2
     c_d = (comp * inner).sum() / inner.sum().clamp(min=1.0)  # reported also when div_weight = 0
     return (c_f + div_weight * c_d if div_weight else c_f), c_f, c_d
+
+
+def read_cnn_checkpoint_config(out_dir) -> "CNNConfig | None":
+    """The config of the U-Net checkpoint in out_dir, or None (for `--resume` defaults)."""
+    path = Path(out_dir) / "checkpoint.pt"
+    if not path.exists():
+        return None
+    return CNNConfig.from_json(torch.load(path, map_location="cpu", weights_only=False)["config"])
 
 
 @dataclass(frozen=True)
@@ -247,8 +255,10 @@ def train_cnn(dataset_dir, out_dir, config: CNNConfig = CNNConfig(), *, resume: 
     ckpt_path = out / "checkpoint.pt"
     if resume and ckpt_path.exists():
         ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        if ckpt.get("dataset_hash") != data_hash or CNNConfig.from_json(ckpt["config"]) != config:
-            raise TrainError(f"{ckpt_path}: checkpoint of another dataset or config; use a new --out")
+        old = CNNConfig.from_json(ckpt["config"])
+        if ckpt.get("dataset_hash") != data_hash or replace(old, epochs=config.epochs) != config:
+            raise TrainError(f"{ckpt_path}: checkpoint of another dataset or config (only --epochs may change on "
+                             "--resume); use a new --out")
         net.load_state_dict(ckpt["net"])
         opt.load_state_dict(ckpt["opt"])
         history = ckpt["history"]
