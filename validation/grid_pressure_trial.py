@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from nnsph.grid.bspline import grad_interp_bspline, interp_bspline, splat_bspline
+from nnsph.grid.bspline import splat_bspline
 from nnsph.grid.features import flag_grid
 from nnsph.neural.evaluate import evaluate
 from nnsph.neural.grid_pressure import ORDER, GridEOSPressure, eos_on_grid
@@ -75,11 +75,7 @@ class GridPressure(GridEOSPressure):
         q = self.predict(features(rho, self.rho_rest, self.flags)[sel]) * P.B
         self.p[sel] = np.maximum(self.p[sel] + q if self.residual else q, 0.0)
         self.phi[:] = np.where(rho > 0, self.p / np.maximum(rho * self.rho_scale, 1e-12), 0.0)
-        grad_interp_bspline(self.phi, self.dx, sim.x, self.grad, ORDER)
-        np.multiply(self.grad, -P.m, out=f_out)
-        interp_bspline(rho, self.dx, sim.x, rho_out, ORDER)
-        rho_out *= self.rho_scale
-        interp_bspline(self.p, self.dx, sim.x, p_out, ORDER)
+        self.forces(sim.x, rho, rho_out, p_out, f_out)
 
 
 def _stencil(g, fill):

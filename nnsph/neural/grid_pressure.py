@@ -98,8 +98,13 @@ class GridEOSPressure:
         with t.section("pseudo_pressure_grid"):
             eos_on_grid(rho, self.rho_rest, P.B, P.gamma, self.rho_scale, self.p, self.phi)
         with t.section("interpolation"):
-            grad_interp_bspline(self.phi, self.dx, sim.x, self.grad, ORDER)
-            np.multiply(self.grad, -P.m, out=f_out)
-            interp_bspline(rho, self.dx, sim.x, rho_out, ORDER)
-            rho_out *= self.rho_scale
-            interp_bspline(self.p, self.dx, sim.x, p_out, ORDER)
+            self.forces(sim.x, rho, rho_out, p_out, f_out)
+
+    def forces(self, x, rho, rho_out, p_out, f_out):
+        """Step 3 from the grids rho, self.p and self.phi: f_out = -m sum_c phi_c grad w_c(x), and the
+        interpolated density (rho0 units) and pressure at x [n, 2]."""
+        grad_interp_bspline(self.phi, self.dx, x, self.grad, ORDER)
+        np.multiply(self.grad, -self.P.m, out=f_out)
+        interp_bspline(rho, self.dx, x, rho_out, ORDER)
+        rho_out *= self.rho_scale
+        interp_bspline(self.p, self.dx, x, p_out, ORDER)
