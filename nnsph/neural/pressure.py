@@ -38,12 +38,13 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+import numba
 import numpy as np
 from numba import njit, prange
 
-from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, flag_grid
-from nnsph.grid.transfer import _bilinear, grid_to_particles
-from nnsph.neural.mlp import make_forward
+from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, cell_features_at, flag_grid, pseudo_pressure_splat
+from nnsph.grid.transfer import _bilinear, grid_to_particles, splat_weighted, splat_weights
+from nnsph.neural.mlp import FusedMLP, _forward, make_forward
 from nnsph.nn.modelfile import LoadedModel, ModelFileError, ModelSpecError, check_spec, load_model
 from nnsph.scene.config import Scene
 from nnsph.sph.kernel import SUPPORT
@@ -208,14 +209,54 @@ def debias_to_grid(pred, cells, bias, scale, f_flat):
         f_flat[c, 1] = (np.float64(pred[r, 1]) - bias[c, 1]) * scale
 
 
+@njit(cache=True)
+def neural_pressure_fused(x, dx, h, m0, rho0, p0, gamma, V0, corner, wts, q, scratch, threads, rho_grid, p_grid, flags,
+                          read, row_hit, hit, counts, cells_buf, feats, W, b, sizes, pred, mlp_scratch,
+                          bias, scale, written, n_written, f_grid, rho_out, p_out, f_out):
+    """Steps 1-4 of the neural pressure force in one call: the same kernels, in the same order,
+    as `NeuralPressure`'s per-operation path (so the same result to the bit), without the
+    Python dispatch between them (about 10 calls; a third of the step at the thesis's 512
+    particles).
+
+    x [n, 2] fluid positions; corner, wts, q [n] splat buffers (`GridWorkspace`); scratch
+    [>= threads, >= nx * ny], threads = numba.get_num_threads(); grids (nx, ny) rho_grid,
+    p_grid, flags, read, row_hit, hit; counts [nx + 1], cells_buf [nx * ny]; feats, pred [nx * ny, 18 / 2] float32; W, b, sizes,
+    mlp_scratch of `FusedMLP`; bias [nx * ny, 2] zero-pressure outputs, scale = force_max;
+    written [nx * ny]: flat cells holding a force in f_grid (nx, ny, 2), the first n_written
+    valid (cleared here, then replaced by this call's cells). Outputs rho_out, p_out [n],
+    f_out [n, 2]. Returns the number of cells evaluated.
+    """
+    nx, ny = rho_grid.shape
+    scr = scratch[:threads]
+    q[:] = m0
+    splat_weights(x, dx, h, nx, ny, corner, wts)  # 1. density grid, pseudo pressure, its grid
+    splat_weighted(corner, wts, q, rho_grid, scr)
+    pseudo_pressure_splat(rho_grid, dx, x, corner, wts, rho0, p0, gamma, V0, rho_out, p_out, p_grid, scr)
+    mark_read_cells(x, dx, read)  # 2. the active cells the interpolation reads, their features
+    cells = active_cells_separable(p_grid, row_hit, hit, counts, cells_buf, read)
+    m = cells.shape[0]
+    cell_features_at(p_grid, flags, cells, feats[:m])
+    _forward(feats[:m], W, b, sizes, pred[:m], mlp_scratch)  # 3. network, bias removal
+    f_flat = f_grid.reshape((nx * ny, 2))
+    zero_rows(f_flat, written[:n_written])
+    debias_to_grid(pred[:m], cells, bias, scale, f_flat)
+    written[:m] = cells
+    grid_to_particles(f_grid, dx, x, f_out)  # 4. interpolation to the particles
+    return m
+
+
 class NeuralPressure(GridModel):
     """Neural `PressureModel` (thesis 4.4): grids -> features -> network -> particle forces.
 
     backend: "numba" (fused MLP, default) or "torch" (see `nnsph.neural.mlp`); method: grid
     splat method of `GridWorkspace`. All buffers are sized once for the grid (nx * ny rows);
     per-particle buffers on the first call. Timer sections: density_grid, pseudo_pressure_grid,
-    feature_vector, prediction (network + bias removal), interpolation.
+    feature_vector, prediction (network + bias removal), interpolation. When none of them is
+    timed (normal runs) and the backend is numba with the scatter splat, the step runs as one
+    compiled call (`neural_pressure_fused`), with the same result.
     """
+
+    SECTIONS = ("density_grid", "pseudo_pressure_grid", "feature_vector", "prediction", "interpolation")
 
     def __init__(self, scene: Scene, model: LoadedModel, backend: str = "numba", method: str = "scatter"):
         sizes = model.net.sizes
@@ -226,6 +267,7 @@ class NeuralPressure(GridModel):
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, method)
         self.flags = flag_grid(scene.solid_mask())
         self.mlp = make_forward(model.net, model.input_divisors.numpy(), backend, nx * ny)
+        self.fusable = isinstance(self.mlp, FusedMLP) and method == "scatter"
         self.pred = np.zeros((nx * ny, 2), dtype=np.float32)
         self._row_hit = np.zeros((nx, ny), dtype=np.uint8)
         self._hit = np.zeros((nx, ny), dtype=np.uint8)
@@ -263,8 +305,25 @@ class NeuralPressure(GridModel):
         self.calls += 1
         return ws.f_grid
 
+    def _fused(self, x, rho_out, p_out, f_out) -> None:
+        """The whole step in one call (`neural_pressure_fused`)."""
+        ws, mlp = self.ws, self.mlp
+        ws._reserve(x.shape[0])
+        n = ws.n
+        m = neural_pressure_fused(
+            x, ws.dx, ws.h, self.m, self.rho0, self.p0, self.gamma, ws.V0, ws._corner[:n], ws._wts[:n], ws._q[:n],
+            ws._scratch, numba.get_num_threads(), ws.rho_grid, ws.p_grid, self.flags, self._read, self._row_hit, self._hit, self._counts,
+            ws.cells, ws.features, mlp.W, mlp.b, mlp.sizes, self.pred, mlp.scratch, self.bias, self.force_max,
+            self._written, self._n_written, ws.f_grid, rho_out, p_out, f_out)
+        self._n_written = self.n_active = m
+        self.active_total += m
+        self.calls += 1
+
     def __call__(self, sim, rho_out, p_out, f_out, a_out):
         x, t = sim.x, sim.timers
+        if self.fusable and not any(t.wants(name) for name in self.SECTIONS):
+            self._fused(x, rho_out, p_out, f_out)
+            return
         p_grid = self.pseudo_pressure_grid(sim, rho_out, p_out)
         with t.section("feature_vector"):
             mark_read_cells(x, self.dx, self._read)

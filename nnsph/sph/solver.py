@@ -64,16 +64,24 @@ class SPHParams:
 
 class Timers:
     """Per-operation time accumulators (ms); a no-op unless enabled. `clock`: wall clock by
-    default, or e.g. time.process_time (CPU time of this process, as thesis Table 6.1)."""
+    default, or e.g. time.process_time (CPU time of this process, as thesis Table 6.1).
+    `only`: the section names to time (default all); the others are no-ops, and a pressure
+    model whose per-operation sections are all off may run its fused path (one call)."""
 
-    def __init__(self, enabled: bool = False, clock: Callable[[], float] = time.perf_counter):
+    def __init__(self, enabled: bool = False, clock: Callable[[], float] = time.perf_counter,
+                 only: frozenset[str] | set[str] | None = None):
         self.enabled = enabled
         self.clock = clock
+        self.only = None if only is None else frozenset(only)
         self.total: dict[str, float] = {}
         self.steps = 0
 
+    def wants(self, name: str) -> bool:
+        """Whether section `name` is timed."""
+        return self.enabled and (self.only is None or name in self.only)
+
     def section(self, name: str):
-        return _Section(self, name) if self.enabled else nullcontext()
+        return _Section(self, name) if self.wants(name) else nullcontext()
 
     def per_step_ms(self) -> dict[str, float]:
         return {k: 1e3 * v / max(self.steps, 1) for k, v in self.total.items()}
@@ -207,7 +215,8 @@ class Simulation:
     def forces(self) -> None:
         """Pressure model + viscosity for the current state (fills rho, p, f_p, a_visc)."""
         P, nb = self.params, self.nbrs
-        self.pressure_model(self, self.rho, self.p, self.f_p, self.a_visc)
+        with self.timers.section("pressure_model"):  # the whole call, for Timers(only=...) runs
+            self.pressure_model(self, self.rho, self.p, self.f_p, self.a_visc)
         if self.pressure_model.fuses_viscosity:
             return
         with self.timers.section("viscosity"):
