@@ -27,6 +27,7 @@ from numba import njit, prange
 from nnsph.nn.model import MLP
 
 BLOCK = 128  # rows per block: a multiple of the vector loop's 32-row stride, 2 x 10 KiB activations
+VEC = 32  # rows per stride of the vectorised loops (8 lanes x 4 interleaved); a short block is rounded up to it
 _F = np.float32
 _CLAMP = _F(7.90531110763549805)  # tanh(x) rounds to +-1 in float32 beyond this
 # numerator (odd) and denominator (even) coefficients of Eigen's generic_fast_tanh_float
@@ -52,9 +53,11 @@ def _forward(x, W, b, sizes, out, scratch):
     """out [m, sizes[-1]] = MLP(x [m, sizes[0]]); W [L, w, w] (layer l: W[l, k, o] for input k,
     output o), b [L, w]; scratch [nchunks, 2, w, BLOCK], one chunk of row blocks per thread.
 
-    The layer loops always run over the whole block (a short last block computes stale rows that
-    are never written out): the vector loops then never fall into their scalar remainder, which
-    is faster and makes a row's result independent of its position (bit for bit).
+    The layer loops run over the block's rows rounded up to a multiple of VEC (a short last
+    block computes a few stale rows that are never written out): the vector loops then never
+    fall into their scalar remainder, which is faster and makes a row's result independent of
+    its position (bit for bit). Rounding to VEC rather than to the whole block saved 8-13% at
+    300-450 rows (the thesis dam break), none at 5000.
     """
     m = x.shape[0]
     n_layers = sizes.shape[0] - 1
@@ -64,6 +67,7 @@ def _forward(x, W, b, sizes, out, scratch):
         for blk in range(t * nblk // nchunks, (t + 1) * nblk // nchunks):
             r0 = blk * br
             nr = min(br, m - r0)
+            nv = min(br, (nr + VEC - 1) // VEC * VEC)  # rows computed: nr rounded up to whole vector strides
             ha = scratch[t, 0]
             hb = scratch[t, 1]
             for k in range(sizes[0]):
@@ -75,7 +79,7 @@ def _forward(x, W, b, sizes, out, scratch):
                 for o in range(sizes[layer + 1]):
                     acc = hb[o]
                     bo = b[layer, o]
-                    for r in range(br):
+                    for r in range(nv):
                         acc[r] = bo
                     # four inputs per pass: 4 FMAs per accumulator load/store instead of 1
                     for k in range(0, k4, 4):
@@ -87,15 +91,15 @@ def _forward(x, W, b, sizes, out, scratch):
                         h1 = ha[k + 1]
                         h2 = ha[k + 2]
                         h3 = ha[k + 3]
-                        for r in range(br):
+                        for r in range(nv):
                             acc[r] += w0 * h0[r] + w1 * h1[r] + w2 * h2[r] + w3 * h3[r]
                     for k in range(k4, nin):
                         w = W[layer, k, o]
                         hk = ha[k]
-                        for r in range(br):
+                        for r in range(nv):
                             acc[r] += w * hk[r]
                     if layer < n_layers - 1:
-                        for r in range(br):
+                        for r in range(nv):
                             acc[r] = tanh32(acc[r])
                 ha, hb = hb, ha
             for o in range(sizes[n_layers]):
