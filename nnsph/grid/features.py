@@ -76,7 +76,7 @@ def pseudo_pressure_splat(rho_grid, dx, x, corner, wts, rho0, p0, gamma, V0, rho
             pp = max(p0 * ((r**ig if integral else r**gamma) - 1.0), 0.0)
             p_out[p] = pp
             if pp != 0.0:
-                _add_window(buf, nx, ny, corner[p, 0], corner[p, 1], k, wts[p], pp * V0)
+                _add_window(buf, nx, ny, corner[p, 0], corner[p, 1], k, wts, p, pp * V0)
     if nchunks > 1:
         sum_private(scratch, out_flat)
 
