@@ -4,6 +4,10 @@
     python benchmarks/neural.py [--model DIR] [--sizes thesis,20000,100000] [--backends numba,torch]
                                 [--threads 1] [--steps 200] [--out benchmarks/results/neural.json]
 
+The thesis scene is timed over its whole run (10k steps, the mean per step, as Table 6.1); the
+large scenes over a short window after the warm-up (`--steps` at 5k particles, scaled down with
+size), which is the still-ordered column: WCSPH's cheapest phase (see `nnsph.neural.evaluate.bench`).
+
 Without --model it uses the bundled model, or else trains a quick one on the dam break (a short
 WCSPH run, ~20 s): the timings depend on the network's size and the number of active cells,
 not on its weights, but a trained model keeps the large runs stable.
@@ -75,7 +79,7 @@ def main() -> None:
         for size in a.sizes.split(","):
             scene = load_scene("dam_break") if size == "thesis" else scaled_dam_break(int(size))
             # fewer steps for the large scenes (50 at 20k, 10 at 100k for --steps 200) keep it to minutes
-            steps = a.steps if size == "thesis" else max(10, a.steps * 5000 // int(size))
+            steps = None if size == "thesis" else max(10, a.steps * 5000 // int(size))
             for threads in (int(t) for t in a.threads.split(",")):
                 for backend in a.backends.split(","):
                     r = bench(scene, model, steps=steps, warmup=a.warmup, threads=threads, backend=backend)

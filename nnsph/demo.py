@@ -16,7 +16,7 @@ from nnsph.scene.config import load_scene
 
 
 def run_demo(out: Path, frames: int | None = None, console: Console | None = None,
-             bench_steps: int = 200) -> dict:
+             bench_steps: int | None = None) -> dict:
     from nnsph.neural.evaluate import bench, evaluate
     from nnsph.neural.pressure import bundled_model_path
 
@@ -26,14 +26,15 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     if not bundled_model_path().is_file():
         return _wcsph_only(scene, out, frames, console)
     report = evaluate(scene, None, out, frames=frames, video=True)
-    timing = bench(scene, None, steps=bench_steps)
+    # Table 6.1 is the mean per step over the run (its first `frames` frames when shortened)
+    timing = bench(load_scene("dam_break", [f"time.frames={frames}"]) if frames else scene, None, steps=bench_steps)
     _write_timing(out, timing)
     m, r = report["model"], report["reference"]
     run = report["run"]
     lines = [
         f"nnsph demo: dam break, {run['n_fluid']} fluid particles, {m['n_frames']} frames; files in {out}/",
         f"  video {out / 'side_by_side.mp4'} | strip {out / 'strip_pair.png'} | metrics {out / 'metrics.json'} | timing {out / 'timing.md'}",
-        f"  pressure-force time per step: neural {timing['neural']['overall']:.3f} ms vs WCSPH "
+        f"  pressure-force time per step ({timing['window']}): neural {timing['neural']['overall']:.3f} ms vs WCSPH "
         f"{timing['wcsph']['overall']:.3f} ms = {timing['ratio']:.2f}x (thesis: 3.98x)",
         f"  front deviation from WCSPH {report['front_deviation']:.1%}; mean compression neural "
         f"{m['density_error_mean']:.2e} vs WCSPH {r['density_error_mean']:.2e}",
@@ -58,7 +59,9 @@ def _write_timing(out: Path, t: dict) -> Path:
         ta, tb = t["thesis"]["wcsph"].get(a[0], ""), t["thesis"]["neural"].get(b[0], "")
         rows.append(f"| {a[0]} | {fa} | {ta} | | {b[0]} | {fb} | {tb} |")
     rows.append(f"\nratio neural / WCSPH: {t['ratio']:.3f} (thesis 3.98); {t['n_fluid']} fluid particles, "
-                f"{t['threads']} thread(s)\n")
+                f"{t['threads']} thread(s); mean per step over {t.get('window', 'the timed steps')} "
+                f"({t['steps']['wcsph']} steps); operation rows timed one by one, overall by one timer around "
+                "the whole call in separate interleaved runs\n")
     path = out / "timing.md"
     tmp = out / "timing.md.tmp"
     tmp.write_text("\n".join(rows))

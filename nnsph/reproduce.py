@@ -43,16 +43,16 @@ class Scale:
     data_frames: int | None     # None: the scenes' own 300 frames
     epochs: int
     eval_frames: int | None
-    bench_steps: int
+    bench_steps: int | None  # None: the whole dam-break run, as Table 6.1
     video: bool
     cnn_epochs: int = 12
 
 
 SCALES = {
-    "full": Scale("full", None, 300, None, 300, True, 30),
+    "full": Scale("full", None, 300, None, None, True, 30),
     # the thesis's data and scenes, 100 epochs: the thesis's cost curves level off by ~150
     # epochs, and 300 epochs of 4-5M samples take about an hour of two shared cores
-    "standard": Scale("standard", None, 100, None, 300, True, 12),
+    "standard": Scale("standard", None, 100, None, None, True, 12),
     "quick": Scale("quick", 24, 4, 60, 50, False, 1),
 }
 

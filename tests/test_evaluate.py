@@ -4,13 +4,13 @@ import json
 
 import numpy as np
 import pytest
-from test_neural import build_tiny_model, one_thread, tiny_scene  # noqa: F401 (autouse fixture)
+from test_neural import TINY_SCENE, build_tiny_model, one_thread, tiny_scene  # noqa: F401 (autouse fixture)
 from typer.testing import CliRunner
 
 from nnsph.cli.main import app
 from nnsph.io.trajectory import read_trajectory
-from nnsph.neural.evaluate import NEURAL_OPS, WCSPH_OPS, bench, evaluate
-from nnsph.scene.config import scene_to_toml
+from nnsph.neural.evaluate import NEURAL_OPS, WCSPH_OPS, bench, evaluate, run_steps
+from nnsph.scene.config import scene_from_dict, scene_to_toml
 
 runner = CliRunner()
 RUN_KEYS = {"n_frames", "status", "density_error_mean", "density_error_max", "rest_speed", "ejected_fraction",
@@ -85,6 +85,10 @@ def test_bench_table_and_json(model_dir, tmp_path):
     assert res["ratio"] == pytest.approx(res["neural"]["overall"] / res["wcsph"]["overall"])
     assert res["shared"]["neural"]["viscosity"] > 0 and res["shared"]["neural"]["neighbours_for_viscosity"] > 0
     assert res["steps"] == {"wcsph": 5, "neural": 5} and res["active_cells_mean"] > 0
+    assert res["window"] == f"steps 2-7 of {run_steps(tiny_scene())}"
+    # rows timed one by one; overall by one timer around the call, in other runs: close, not equal
+    assert res["ops_sum"]["neural"] > 0 and res["ops_sum"]["wcsph"] > 0
+    assert res["neural"]["overall"] != res["ops_sum"]["neural"]
     r = runner.invoke(app, ["bench", "dam_break", "--model", str(model_dir), "--steps", "3", "--warmup", "1",
                             "--json", str(tmp_path / "b.json")])
     assert r.exit_code == 0, r.output
@@ -92,6 +96,16 @@ def test_bench_table_and_json(model_dir, tmp_path):
         assert text in r.output, text
     saved = json.loads((tmp_path / "b.json").read_text())
     assert saved["scene"] == "dam_break" and saved["thesis"]["wcsph"]["overall"] == 3.7342
+
+
+def test_bench_defaults_to_the_whole_run(model_dir):
+    """Table 6.1 is the mean per step over the run: steps=None times every step after the warm-up."""
+    sc = scene_from_dict({**TINY_SCENE, "time": {"dt": 0.001, "frames": 4, "fps": 100}})
+    total = run_steps(sc)
+    assert total == 31  # 3 frame intervals of 10 steps, and the step that computes the last frame
+    res = bench(sc, model_dir, warmup=3, threads=1, chunk=4)
+    assert res["window"] == "whole run" and res["steps"] == {"wcsph": total - 3, "neural": total - 3}
+    assert all(s == "ok" for s in res["status"].values()) and len(res["status"]) == 4
 
 
 def test_cli_errors_are_clear(model_dir, tmp_path):

@@ -228,6 +228,28 @@ def test_collision_enforcement_keeps_particles_out_of_solids(model_dir, moved_st
         assert not solid[i, j].any()
 
 
+def test_fused_step_equals_the_per_operation_path(model_dir, moved_state):
+    """Normal runs take the one-call path; timing any operation takes the staged one: same bits."""
+    from nnsph.sph.solver import Timers
+
+    sc = tiny_scene()
+    x, v = moved_state
+    runs = {}
+    for label, timers in (("fused", None), ("staged", Timers(enabled=True, only={"prediction"}))):
+        nm = NeuralPressure(sc, load_model(model_dir))
+        assert nm.fusable
+        sim = make_simulation(sc, nm, x0=x, v0=v, timers=timers)
+        for _ in range(15):
+            sim.step()
+        runs[label] = (sim, nm)
+    (a, na), (b, nb) = runs["fused"], runs["staged"]
+    assert "prediction" in b.timers.total and not a.timers.total  # the staged run did time its operations
+    assert na.calls == nb.calls == 15 and na.active_total == nb.active_total > 0
+    for name in ("x", "v", "rho", "p", "f_p"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(na.ws.f_grid, nb.ws.f_grid) and np.array_equal(na.ws.p_grid, nb.ws.p_grid)
+
+
 def test_short_neural_run_stays_finite(model_dir):
     res = simulate(tiny_scene(), neural_pressure_model(tiny_scene(), model_dir), frames=20, progress=False)
     assert res.ok, res.status
@@ -283,6 +305,13 @@ def test_fused_mlp_equals_torch(hidden, m):
     finally:
         numba.set_num_threads(old)
     assert np.array_equal(out1, out2)
+    # a row's result does not depend on where it sits in its block of rows (or on the batch size)
+    if m:
+        f = FusedMLP(net, div)
+        for r in {0, m // 2, m - 1}:
+            one = np.empty((1, 2), np.float32)
+            f.forward(x[r : r + 1].copy(), one)
+            assert np.array_equal(one[0], out1[r])
 
 
 # ---------------------------------------------------------------- model checks

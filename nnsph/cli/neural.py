@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -86,26 +88,47 @@ def print_bench(console: Console, r: dict) -> None:
         left = (wc[k][0], f"{wc[k][1]:.4f}", _fmt(th["wcsph"].get(wc[k][0]))) if k < len(wc) else ("", "", "")
         right = (nn[k][0], f"{nn[k][1]:.4f}", _fmt(th["neural"].get(nn[k][0]))) if k < len(nn) else ("", "", "")
         t.add_row(*left, *right)
-    t.add_row("overall", f"{r['wcsph']['overall']:.4f}", _fmt(th["wcsph"]["overall"]),
-              "overall", f"{r['neural']['overall']:.4f}", _fmt(th["neural"]["overall"]), style="bold")
+    if "ops_sum" in r:
+        t.add_row("sum of the rows", f"{r['ops_sum']['wcsph']:.4f}", "", "sum of the rows", f"{r['ops_sum']['neural']:.4f}", "")
+    t.add_row("overall (one timer)", f"{r['wcsph']['overall']:.4f}", _fmt(th["wcsph"]["overall"]),
+              "overall (one timer)", f"{r['neural']['overall']:.4f}", _fmt(th["neural"]["overall"]), style="bold")
     sw, sn = r["shared"]["wcsph"], r["shared"]["neural"]
     t.add_row("viscosity (shared)", f"{sw['viscosity']:.4f}", "", "viscosity (shared)", f"{sn['viscosity']:.4f}", "")
     t.add_row("", "", "", "  + its neighbour search", f"{sn['neighbours_for_viscosity']:.4f}", "")
     console.print(t)
     ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"
     active = "" if r["active_cells_mean"] is None else f", {r['active_cells_mean']:.0f} active cells per step"
+    window = r.get("window", "")
     console.print(f"pressure-force part {r['solver']} / WCSPH = [bold]{ratio}[/bold] (thesis {th['ratio']:.2f}x); "
-                  f"backend {r['backend']}{active}; {r['steps']['wcsph']} / {r['steps']['neural']} steps timed",
-                  highlight=False)
+                  f"backend {r['backend']}{active}; {r['steps']['wcsph']} / {r['steps']['neural']} steps timed"
+                  + (f" ({window})" if window else ""), highlight=False)
     for name, status in r["status"].items():
         if status != "ok":
             console.print(f"[yellow]{name} stopped early:[/yellow] {status}", highlight=False)
+    console.print("rows: a timer per operation; overall: one timer around the whole pressure-force call "
+                  "(+ the neighbour search for WCSPH), in separate interleaved runs", style="dim", highlight=False)
+
+
+@contextmanager
+def _bench_progress(console: Console):
+    """A progress bar (steps, rate, ETA) for `bench`'s interleaved runs; yields its callback."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("bench"), BarColumn(), MofNCompleteColumn(), TextColumn("steps per solver"),
+                  TimeRemainingColumn(), console=console, transient=True) as bar:
+        task = bar.add_task("bench", total=None)
+
+        def update(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield update
 
 
 def bench_command(
     scene: Annotated[str, typer.Argument(help="Bundled scene name or scene TOML.")],
     model: Annotated[Optional[str], typer.Option("--model", help=MODEL_HELP)] = None,
-    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps timed per solver.")] = 200,
+    steps: Annotated[str, typer.Option("--steps", help="Steps timed per solver after the warm-up, or 'all': the rest "
+                                       "of the scene's whole run, as thesis Table 6.1 (its mean per step).")] = "all",
     warmup: Annotated[int, typer.Option("--warmup", min=0, help="Untimed steps first (compilation).")] = 20,
     set_: Annotated[list[str], typer.Option("--set", help="Override a scene key.")] = [],
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="Numba threads (default: auto).")] = None,
@@ -123,9 +146,13 @@ def bench_command(
         raise typer.BadParameter(f"expected one of {', '.join(BACKENDS)}, got {backend!r}", param_hint="--backend")
     if clock not in (None, "process", "wall"):
         raise typer.BadParameter(f"expected process or wall, got {clock!r}", param_hint="--clock")
+    if steps != "all" and not (steps.isdigit() and int(steps) >= 1):
+        raise typer.BadParameter(f"expected 'all' or a whole number >= 1, got {steps!r}", param_hint="--steps")
     sc = _load_scene(console, scene, set_)
     try:
-        result = bench(sc, model, steps=steps, warmup=warmup, threads=threads, backend=backend, clock=clock)
+        with _bench_progress(console) as progress:
+            result = bench(sc, model, steps=None if steps == "all" else int(steps), warmup=warmup, threads=threads,
+                           backend=backend, clock=clock, progress=progress)
     except (ModelFileError, ModelSpecError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(2) from None

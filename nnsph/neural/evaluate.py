@@ -140,14 +140,28 @@ def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None 
 # ---------------------------------------------------------------- bench
 
 
-def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk: int, clock: str) -> dict:
+WHOLE = frozenset({"neighbours", "pressure_model"})  # timer sections of the whole-call runs
+
+
+def run_steps(scene: Scene) -> int:
+    """Time steps of a whole run of `scene` (its frames at its fps; as `nnsph.run.simulate`)."""
+    dt = SPHParams.from_scene(scene).dt
+    return int(math.ceil((scene.time.frames - 1) / scene.time.fps / dt - 1e-9)) + 1
+
+
+def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk: int, clock: str,
+                      progress=None) -> dict:
     """{name: (per-step ms by timer section, steps timed, status)} for each pressure model.
 
-    The simulations advance in turns of `chunk` steps so that they share the machine's load;
-    each section's time is the median over the turns of its per-step mean.
+    models: {name: (pressure model, timed sections or None for all)}. The simulations advance
+    in turns of `chunk` steps so that they share the machine's load; each section's time is the
+    mean over the turns of their per-step means (the median of the turns when the run is a
+    short window: the whole run's mean must weigh its early and late phases alike).
+    progress(done, total) is called after each turn.
     """
     tick = time.process_time if clock == "process" else time.perf_counter  # process: Table 6.1's clock
-    sims = {k: make_simulation(scene, m, timers=Timers(enabled=True, clock=tick)) for k, m in models.items()}
+    sims = {k: make_simulation(scene, m, timers=Timers(enabled=True, clock=tick, only=only))
+            for k, (m, only) in models.items()}
     status = {k: "ok" for k in sims}
     samples: dict[str, list[dict]] = {k: [] for k in sims}
     timed = dict.fromkeys(sims, 0)
@@ -159,9 +173,12 @@ def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk
         except SimulationError as err:
             status[k] = str(err)
 
+    whole_run = steps + warmup >= run_steps(scene)
     for k in sims:  # compiles, and lets the column start moving
         advance(k, warmup)
     for start in range(0, steps, chunk):
+        if progress is not None:
+            progress(start, steps)
         for k, sim in sims.items():
             if status[k] != "ok":
                 continue
@@ -174,22 +191,36 @@ def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk
     out = {}
     for k, rows in samples.items():
         names = {name for row in rows for name in row}
-        ms = {name: float(np.median([row.get(name, 0.0) for row in rows])) for name in names}
+        stat = np.mean if whole_run else np.median
+        ms = {name: float(stat([row.get(name, 0.0) for row in rows])) for name in names}
         out[k] = (ms, timed[k], status[k])
     return out
 
 
-def bench(scene: Scene, model=None, steps: int = 200, warmup: int = 20, threads: int | None = None,
-          backend: str = "numba", chunk: int = 10, clock: str | None = None) -> dict:
+def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, threads: int | None = None,
+          backend: str = "numba", chunk: int = 10, clock: str | None = None, progress=None) -> dict:
     """Table 6.1 for `scene`: ms per step of every pressure-force operation of WCSPH and of the
     neural model (`model` as in `evaluate`), both run here from the same initial state.
 
-    The two runs alternate in turns of `chunk` steps (`_interleaved_runs`); clock "process"
-    (CPU time, the thesis's measure; default with one thread) or "wall" (default otherwise).
+    Four runs alternate in turns of `chunk` steps (`_interleaved_runs`): each solver once with a
+    timer per operation (the table's rows; a neural model then runs its per-operation path) and
+    once with one timer around its whole pressure-force call (the neighbour search and the
+    call for WCSPH, the call for the neural model), which gives "overall" and the ratio: what a
+    run pays, without the per-operation timers and, for the neural model, through its fused
+    path where it has one. "ops_sum" keeps the sums of the rows. Clock "process" (CPU time,
+    the thesis's measure; default with one thread) or "wall" (default otherwise).
+
+    steps: timed steps after `warmup` untimed ones; None (default) times the rest of the
+    scene's whole run, the mean per step over it, as Table 6.1 ("average time per operation
+    each time step", the dam break of 5.2). A short window is not representative: on the thesis
+    dam break WCSPH costs about twice as much per step once the column has collapsed onto the
+    floor (more particles near the walls, whose boundary particles join its sums) as in the
+    first 0.2 s, the neural step about the same.
     Returns {"scene", "n_fluid", "grid", "threads", "backend", "clock", "steps", "active_cells_mean",
-    "wcsph": {op: ms, "overall"}, "neural": {op: ms, "overall"}, "shared": {"wcsph": {...},
-    "neural": {...}}, "ratio" (neural / WCSPH overall), "thesis": {...}, "status": {...}}.
-    Torch runs on one thread (its spinning pool would otherwise compete with Numba's).
+    "wcsph": {op: ms, "overall"}, "neural": {op: ms, "overall"}, "ops_sum": {"wcsph", "neural"},
+    "shared": {"wcsph": {...}, "neural": {...}}, "ratio" (neural / WCSPH overall), "thesis":
+    {...}, "status": {...}}. Torch runs on one thread (its spinning pool would otherwise
+    compete with Numba's).
     """
     import torch
 
@@ -204,32 +235,40 @@ def bench(scene: Scene, model=None, steps: int = 200, warmup: int = 20, threads:
     clock = clock or ("process" if n_threads == 1 else "wall")
     if clock not in ("process", "wall"):
         raise ValueError(f"clock must be 'process' or 'wall', not {clock!r}")
+    total = run_steps(scene)
+    steps = max(total - warmup, 1) if steps is None else steps
     try:
         pressure_model = neural_pressure_model(scene, model, backend)
-        runs = _interleaved_runs(scene, {"wcsph": WCSPHPressure(fuse=False), "neural": pressure_model},
-                                 steps, warmup, chunk, clock)
+        runs = _interleaved_runs(scene, {"wcsph": (WCSPHPressure(fuse=False), None),
+                                         "neural": (pressure_model, None),
+                                         "wcsph_whole": (WCSPHPressure(fuse=False), WHOLE),
+                                         "neural_whole": (neural_pressure_model(scene, model, backend), WHOLE)},
+                                 steps, warmup, chunk, clock, progress)
     finally:
         torch.set_num_threads(torch_threads)
     (wc_ms, wc_steps, wc_status), (nn_ms, nn_steps, nn_status) = runs["wcsph"], runs["neural"]
+    wc_whole, nn_whole = runs["wcsph_whole"][0], runs["neural_whole"][0]
     wcsph = {label: wc_ms.get(sec, 0.0) for label, sec in WCSPH_OPS}
-    wcsph["overall"] = sum(wcsph.values())
     ops = ORACLE_OPS if pressure_model.name == "oracle" else NEURAL_OPS
     neural = {label: nn_ms.get(sec, 0.0) for label, sec in ops}
-    neural["overall"] = sum(neural.values())
+    ops_sum = {"wcsph": sum(wcsph.values()), "neural": sum(neural.values())}
+    wcsph["overall"] = wc_whole.get("neighbours", 0.0) + wc_whole.get("pressure_model", 0.0)
+    neural["overall"] = nn_whole.get("pressure_model", 0.0)
     calls = getattr(pressure_model, "calls", 0)
     return {
         "scene": scene.name, "n_fluid": n_fluid, "grid": list(scene.shape), "threads": n_threads, "clock": clock,
         "backend": backend if pressure_model.name == "neural" else None, "solver": pressure_model.name,
         "steps": {"wcsph": wc_steps, "neural": nn_steps}, "warmup": warmup,
+        "window": "whole run" if warmup + steps >= total else f"steps {warmup}-{warmup + steps} of {total}",
         "active_cells_mean": pressure_model.active_total / calls if calls else None,
-        "wcsph": wcsph, "neural": neural,
+        "wcsph": wcsph, "neural": neural, "ops_sum": ops_sum,
         "shared": {"wcsph": {"viscosity": wc_ms.get("viscosity", 0.0), "integration": wc_ms.get("integration", 0.0)},
                    "neural": {"viscosity": nn_ms.get("viscosity", 0.0),
                               "neighbours_for_viscosity": nn_ms.get("neighbours", 0.0),
                               "integration": nn_ms.get("integration", 0.0)}},
         "ratio": neural["overall"] / wcsph["overall"] if wcsph["overall"] > 0 else None,
         "thesis": {"wcsph": THESIS_WCSPH, "neural": THESIS_NEURAL, "ratio": THESIS_RATIO},
-        "status": {"wcsph": wc_status, "neural": nn_status},
+        "status": {k: v[2] for k, v in runs.items()},
     }
 
 
