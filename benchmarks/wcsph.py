@@ -5,14 +5,22 @@ fluid particles, on 1 and 2 threads, with the per-operation breakdown of thesis 
 
 Kernel support 2 dx (h = cell_size), float64, median of `repeats` runs. The PySPH and
 SPlisHSPlasH figures are the reference measurements quoted in issue 2 (same machine kind, same
-N and support); PySPH is not installed here, so it is not re-timed in the same run.
+N and support). With PySPH installed (in this interpreter, or in the one `--pysph-python`
+names), its dam break (`benchmarks/pysph_dam_break.py`: cubic spline, h = dx) also runs here at
+each size and thread count, and the table gets the ratio measured in the same run. Caveat,
+measured with PySPH 1.0b2 from PyPI on this machine: its stock example at h = dx runs 5-30x
+slower than the issue's PySPH figures (11.6 ms at 5k 1T, 770 ms at 80k 2T) and segfaults after
+a few dozen steps at 20k and more, so the issue's figures stay the reference.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -25,6 +33,9 @@ REFERENCE = {  # issue 2: median of 3, same machine kind, 2D dam break, support 
     "PySPH 1.0b2": {80000: (41.1, 25.1)},
     "SPlisHSPlasH 2.19": {5000: (3.15, 1.95), 80000: (58.8, 33.3)},
 }
+
+
+OPS = ("neighbours", "density", "pressure", "pressure_forces", "integration")  # Table 6.1's rows + the integrator
 
 
 def dam_break_scene(n_fluid: int):
@@ -42,7 +53,7 @@ def dam_break_scene(n_fluid: int):
 def time_run(n_fluid: int, threads: int, steps: int, warmup: int = 20) -> dict:
     numba.set_num_threads(threads)
     scene = dam_break_scene(n_fluid)
-    timers = Timers(enabled=True)
+    timers = Timers(enabled=True, only=OPS)
     sim = make_simulation(scene, timers=timers)
     for _ in range(warmup):  # also lets the column start moving, so the sort does real work
         sim.step()
@@ -56,6 +67,31 @@ def time_run(n_fluid: int, threads: int, steps: int, warmup: int = 20) -> dict:
             "particle_steps_per_s": sim.n_fluid / ms * 1e3, "ops_ms": timers.per_step_ms()}
 
 
+def pysph_python(arg: str | None) -> str | None:
+    """The interpreter to run PySPH with: `arg`, else this one if it has PySPH, else None."""
+    if arg:
+        return arg
+    return sys.executable if importlib.util.find_spec("pysph") is not None else None
+
+
+def time_pysph(python: str, n_fluid: int, threads: int, steps: int) -> dict | None:
+    """PySPH's dam break at n_fluid particles (median of 3 runs; None if it fails)."""
+    script = Path(__file__).with_name("pysph_dam_break.py")
+    runs = []
+    for _ in range(3):
+        p = subprocess.run([python, str(script), "--n", str(n_fluid), "--threads", str(threads), "--steps", str(steps),
+                            "--warmup", "5"], capture_output=True, text=True)
+        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+        if p.returncode != 0 or not lines:
+            why = f"killed by signal {-p.returncode}" if p.returncode < 0 else (p.stderr or p.stdout).strip()[-300:]
+            print(f"  PySPH run failed (n={n_fluid}, {threads}T): {why}")
+            return None
+        runs.append(json.loads(lines[-1]))
+    med = sorted(runs, key=lambda r: r["ms_per_step"])[1]
+    med["ms_per_step_all"] = [r["ms_per_step"] for r in runs]
+    return med
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="5000,20000,80000")
@@ -63,7 +99,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default="benchmarks/results/wcsph.json")
+    ap.add_argument("--pysph-python", default=None, help="a Python with PySPH (default: this one, if it has it)")
     a = ap.parse_args()
+    pyth = pysph_python(a.pysph_python)
     sizes = [int(s) for s in a.sizes.split(",")]
     threads = [int(t) for t in a.threads.split(",")]
     rows = []
@@ -76,6 +114,12 @@ def main() -> None:
             ops = "  ".join(f"{k} {v:.3f}" for k, v in med["ops_ms"].items())
             print(f"n={med['n_fluid']:>6}  threads={th}  {med['ms_per_step']:8.3f} ms/step  "
                   f"{med['particle_steps_per_s'] / 1e6:6.2f} M particle-steps/s   [{ops}]", flush=True)
+            if pyth:
+                ps = time_pysph(pyth, n, th, min(a.steps, 20))  # its example crashes after some dozens at h = dx
+                if ps:
+                    med["pysph"] = ps
+                    print(f"          PySPH  n={ps['n_fluid']:>6}  {ps['ms_per_step']:8.3f} ms/step   "
+                          f"ours / PySPH = {med['ms_per_step'] / ps['ms_per_step']:.2f} (same run)", flush=True)
     print("\nReference (issue 2, same machine kind): ms/step 1T / 2T")
     for tool, d in REFERENCE.items():
         for n, (t1, t2) in d.items():
@@ -84,8 +128,25 @@ def main() -> None:
             print(f"  {tool:<20} n={n:>6}: {t1} / {t2} ms   {ratio}")
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"numba_threads_max": numba.config.NUMBA_NUM_THREADS, "rows": rows}, indent=1))
+    import platform
+
+    machine = {"cpu": _cpu_name(), "cores": numba.config.NUMBA_NUM_THREADS, "python": platform.python_version(),
+               "numba": numba.__version__, "date": time.strftime("%Y-%m-%d")}
+    out.write_text(json.dumps({"numba_threads_max": numba.config.NUMBA_NUM_THREADS, "machine": machine,
+                               "rows": rows}, indent=1))
     print(f"\nwrote {out}")
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown"
 
 
 if __name__ == "__main__":
