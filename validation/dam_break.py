@@ -34,7 +34,8 @@ def load_reference() -> dict[str, np.ndarray]:
 
 
 def front_series(L: int, boundary: str = "no_slip", viscosity: float = 0.08, fps: float = 60.0,
-                 T_end: float = 3.2, wall: int = 1, progress: bool = True, dt: float | str = 0.001):
+                 T_end: float = 3.2, wall: int = 1, progress: bool = True, dt: float | str = 0.001,
+                 hydrostatic: bool = False):
     """Run the dam break; return (T, Z) arrays of the nondimensional front position."""
     g = 9.81
     t_end = T_end / math.sqrt(2 * g / L)
@@ -42,7 +43,7 @@ def front_series(L: int, boundary: str = "no_slip", viscosity: float = 0.08, fps
     scene = scene_from_dict({
         "name": f"dam_break_validation_L{L}",
         "domain": {"cells": [4 * L + 2 * wall, int(2.5 * L) + 2 * wall], "cell_size": 1.0, "wall": wall},
-        "fluid": [{"min": [wall, wall], "max": [wall + L, wall + 2 * L]}],
+        "fluid": [{"min": [wall, wall], "max": [wall + L, wall + 2 * L], "hydrostatic": hydrostatic}],
         "physics": {"viscosity": viscosity, "boundary": boundary},
         "time": {"dt": dt, "frames": frames, "fps": fps},
     })
@@ -66,10 +67,13 @@ def main() -> None:
     ap.add_argument("--L", type=int, default=25, help="column width in cells")
     ap.add_argument("--boundary", default="no_slip", choices=["no_slip", "free_slip"])
     ap.add_argument("--dt", default="0.001", help='time step [s] or "auto" (CFL from the sound speed)')
+    ap.add_argument("--hydrostatic", action="store_true",
+                    help="start the column compressed to hydrostatic equilibrium (default: uncompressed, as the "
+                         "bundled scenes; measured: 11.2%% instead of 10.4%% at L = 25)")
     ap.add_argument("--out", default="validation/results")
     a = ap.parse_args()
     ref = load_reference()
-    T, Z, res = front_series(a.L, a.boundary, dt=a.dt if a.dt == "auto" else float(a.dt))
+    T, Z, res = front_series(a.L, a.boundary, dt=a.dt if a.dt == "auto" else float(a.dt), hydrostatic=a.hydrostatic)
     dev = max_deviation(T, Z, ref["koshizuka_oka_1996"])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -91,7 +95,7 @@ def main() -> None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "dam_break_front.png")
-    (out / "dam_break.json").write_text(json.dumps({"L": a.L, "boundary": a.boundary,
+    (out / "dam_break.json").write_text(json.dumps({"L": a.L, "boundary": a.boundary, "hydrostatic_start": a.hydrostatic,
                                                     "max_rel_deviation_koshizuka_T0_3": dev,
                                                     "steps_per_s": res.steps_per_s}, indent=1))
     print(f"max relative deviation from Koshizuka & Oka over T in [0, 3]: {100 * dev:.1f}% "
