@@ -7,6 +7,10 @@ in its README). Prints the max relative deviation from Koshizuka & Oka over T in
 (target: within 10%) and writes a plot.
 
     python validation/dam_break.py [--L 25] [--boundary no_slip|free_slip] [--out validation/results]
+    python validation/dam_break.py --sweep 16,20,25,30     # resolution study -> dam_break_sweep.{json,md}
+
+The sweep reports, per column width L (cells), the max deviation over T in [0, 3] from
+Koshizuka & Oka and from both Martin & Moyce experiments (their points up to T = 3).
 """
 
 from __future__ import annotations
@@ -62,6 +66,29 @@ def max_deviation(T, Z, ref: np.ndarray, T_max: float = 3.0) -> float:
     return float(np.max(np.abs(Zi - ref[sel, 1]) / ref[sel, 1]))
 
 
+def sweep(Ls: list[int], out: Path, boundary: str = "no_slip") -> list[dict]:
+    """Max deviations from every reference series for each column width L; writes json + md."""
+    ref = load_reference()
+    rows = []
+    for L in Ls:
+        T, Z, res = front_series(L, boundary, progress=True)
+        row = {"L": L, "particles": int((res.trajectory.kinds == 0).sum()),
+               **{k: max_deviation(T, Z, v) for k, v in ref.items()}}
+        rows.append(row)
+        print(f"L = {L}: " + ", ".join(f"{k} {100 * row[k]:.1f}%" for k in ref), flush=True)
+    names = list(ref)
+    md = ["| L (cells) | fluid particles | " + " | ".join(n.replace("_", " ") for n in names) + " |",
+          "|---|---|" + "---|" * len(names)]
+    md += [f"| {r['L']} | {r['particles']} | " + " | ".join(f"{100 * r[n]:.1f}%" for n in names) + " |" for r in rows]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "dam_break_sweep.json").write_text(json.dumps({"boundary": boundary, "T_max": 3.0, "rows": rows}, indent=1))
+    (out / "dam_break_sweep.md").write_text("Max relative front deviation over T in [0, 3] "
+                                            f"(`python validation/dam_break.py --sweep`, {boundary} walls)\n\n"
+                                            + "\n".join(md) + "\n")
+    print("\n".join(md))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--L", type=int, default=25, help="column width in cells")
@@ -71,7 +98,11 @@ def main() -> None:
                     help="start the column compressed to hydrostatic equilibrium (default: uncompressed, as the "
                          "bundled scenes; measured: 11.2%% instead of 10.4%% at L = 25)")
     ap.add_argument("--out", default="validation/results")
+    ap.add_argument("--sweep", default=None, help="comma-separated column widths: a resolution study instead")
     a = ap.parse_args()
+    if a.sweep:
+        sweep([int(v) for v in a.sweep.split(",")], Path(a.out), a.boundary)
+        return
     ref = load_reference()
     T, Z, res = front_series(a.L, a.boundary, dt=a.dt if a.dt == "auto" else float(a.dt), hydrostatic=a.hydrostatic)
     dev = max_deviation(T, Z, ref["koshizuka_oka_1996"])
