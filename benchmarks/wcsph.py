@@ -130,7 +130,9 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     import platform
 
-    machine = {"cpu": _cpu_name(), "cores": numba.config.NUMBA_NUM_THREADS, "python": platform.python_version(),
+    import llvmlite.binding as llvm
+
+    machine = {"cpu": _cpu_name(), "llvm_cpu": llvm.get_host_cpu_name(), "cores": numba.config.NUMBA_NUM_THREADS, "python": platform.python_version(),
                "numba": numba.__version__, "date": time.strftime("%Y-%m-%d")}
     out.write_text(json.dumps({"numba_threads_max": numba.config.NUMBA_NUM_THREADS, "machine": machine,
                                "rows": rows}, indent=1))
