@@ -7,11 +7,11 @@ five-line summary. Without a bundled model it runs and renders WCSPH alone.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from rich.console import Console
 
+from nnsph.io.atomic import write_text
 from nnsph.scene.config import load_scene
 
 
@@ -62,11 +62,7 @@ def _write_timing(out: Path, t: dict) -> Path:
                 f"{t['threads']} thread(s); mean per step over {t.get('window', 'the timed steps')} "
                 f"({t['steps']['wcsph']} steps); operation rows timed one by one, overall by one timer around "
                 "the whole call in separate interleaved runs\n")
-    path = out / "timing.md"
-    tmp = out / "timing.md.tmp"
-    tmp.write_text("\n".join(rows))
-    os.replace(tmp, path)
-    return path
+    return write_text(out / "timing.md", "\n".join(rows))
 
 
 def _wcsph_only(scene, out: Path, frames, console: Console) -> dict:

@@ -8,7 +8,6 @@ once: videos update the dots of a fixed figure and blit them onto a cached backg
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from matplotlib.ticker import ScalarFormatter
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn, TimeRemainingColumn
 from rich.text import Text
 
+from nnsph.io.atomic import atomic_path, save_figure
 from nnsph.io.trajectory import BOUNDARY, Trajectory, solid_mask_from_attrs
 
 DPI = 100
@@ -77,11 +77,6 @@ def _sample_frames(n_frames: int) -> np.ndarray:
 def _check(traj: Trajectory) -> None:
     if traj.n_frames == 0:
         raise ValueError("trajectory has no frames to render")
-
-
-def _temp_for(path: Path) -> Path:
-    """Temp file next to `path` keeping its extension, so writers can tell the format."""
-    return path.with_name(f"{path.stem}.tmp{path.suffix}")
 
 
 class _Panel:
@@ -177,11 +172,7 @@ def _strip(rows: Sequence[tuple[Trajectory, str | None]], path_png, every: int, 
     cax.yaxis.get_offset_text().set(fontsize=7, horizontalalignment="left")
     if title:
         fig.text(0.5, 1 - 0.5 * TITLE_IN / height, title, ha="center", va="center", fontsize=10)
-    path = Path(path_png)
-    tmp = _temp_for(path)
-    fig.savefig(tmp, dpi=DPI, format="png")
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, Path(path_png), dpi=DPI, format="png")
 
 
 def render_strip(traj: Trajectory, path_png, every: int = 40, max_panels: int = 8, cmap: str = "viridis",
@@ -255,15 +246,11 @@ def _video(trajs: Sequence[Trajectory], labels: Sequence[str | None], path, fps:
                 yield np.asarray(canvas.buffer_rgba())
                 bar.advance(task)
 
-    tmp = _temp_for(path)
-    try:
+    with atomic_path(path) as tmp:
         if suffix == ".mp4":
             _write_mp4(tmp, frames(), (width, height), fps)
         else:
             _write_gif(tmp, frames(), fps)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

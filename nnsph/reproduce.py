@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
+from nnsph.io.atomic import write_json, write_text
+
 MODELS = ("model1", "model2", "model3")  # the thesis's per-cell models
 CNN = "cnn"  # the whole-field U-Net beside them (issue 8)
 ALL_MODELS = MODELS + (CNN,)
@@ -68,9 +70,7 @@ def _done(stage_dir: Path, key: dict) -> bool:
 
 def _mark(stage_dir: Path, key: dict, extra: dict | None = None) -> None:
     stage_dir.mkdir(parents=True, exist_ok=True)
-    tmp = stage_dir / "stage.json.tmp"
-    tmp.write_text(json.dumps({"key": _hash(key), "config": key, **(extra or {})}, indent=1, default=str))
-    os.replace(tmp, stage_dir / "stage.json")
+    write_json(stage_dir / "stage.json", {"key": _hash(key), "config": key, **(extra or {})}, indent=1, default=str)
 
 
 def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: int | None = None,
@@ -312,10 +312,7 @@ def write_report(out: Path, sc: Scale) -> Path:
     L += _timing_table(bench)
     L += _discussion(out, metrics)
     text = "\n".join(L) + "\n"
-    md = out / "report.md"
-    tmp = out / "report.md.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, md)
+    md = write_text(out / "report.md", text)
     _html(out, text)
     return md
 
@@ -459,11 +456,7 @@ def _html(out: Path, md_text: str) -> Path:
     page = ("<!doctype html><meta charset='utf-8'><title>nnsph reproduction</title>"
             "<style>body{font-family:sans-serif;max-width:1200px;margin:auto}td{border:1px solid #ccc;padding:2px 6px}"
             "table{border-collapse:collapse}</style>" + "\n".join(body))
-    path = out / "report.html"
-    tmp = out / "report.html.tmp"
-    tmp.write_text(page)
-    os.replace(tmp, path)
-    return path
+    return write_text(out / "report.html", page)
 
 
 def _inline(s: str) -> str:

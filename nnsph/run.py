@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 import nnsph
+from nnsph.io.atomic import write_text
 from nnsph.io.trajectory import FrameRecorder, Trajectory, write_trajectory
 from nnsph.scene.config import Scene, scene_to_toml
 from nnsph.sph.solver import PressureModel, Simulation, SimulationError, Timers, make_simulation
@@ -132,9 +133,7 @@ def write_run(out_dir: str | os.PathLike, scene: Scene, result: RunResult) -> Pa
     """Write DIR/scene.toml (resolved) and DIR/trajectory.h5, both atomically."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "scene.toml.tmp"
-    tmp.write_text(scene_to_toml(scene))
-    os.replace(tmp, out / "scene.toml")
+    write_text(out / "scene.toml", scene_to_toml(scene))
     return write_trajectory(out / "trajectory.h5", result.trajectory)
 
 

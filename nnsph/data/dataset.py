@@ -26,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ import h5py
 import numpy as np
 
 import nnsph
+from nnsph.io.atomic import atomic_path, write_bytes
 
 FEATURE_COUNT = 18  # thesis: 3x3 pressures + 3x3 flags; readers take F from feature_order
 METADATA_NAME = "metadata.json"
@@ -65,12 +65,6 @@ class Dataset:
         return int(self.features.shape[0])
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _check_sample_arrays(features, targets, sim, frame):
     """Validate and convert to the on-disk dtypes; raises ValueError."""
     features = np.asarray(features, dtype=np.float32)
@@ -91,15 +85,14 @@ def _check_sample_arrays(features, targets, sim, frame):
 
 
 def write_shard(path, features, targets, sim, frame, attrs: dict | None = None) -> None:
-    """Write one shard atomically (``path.tmp`` then rename), chunked and lzf-compressed.
+    """Write one shard atomically (a temporary file, then rename), chunked and lzf-compressed.
 
     features [N, F] (F = FEATURE_COUNT for thesis data), targets [N, 2], sim and frame [N]
     integers; ``attrs`` (str/number values) go to the file's root attributes.
     """
     path = Path(path)
     features, targets, sim, frame = _check_sample_arrays(features, targets, sim, frame)
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         for name, arr in (("features", features), ("targets", targets), ("sim", sim), ("frame", frame)):
             # maxshape=None lets an empty shard still use a non-empty chunk shape.
             f.create_dataset(
@@ -112,7 +105,6 @@ def write_shard(path, features, targets, sim, frame, attrs: dict | None = None) 
             )
         for key, value in (attrs or {}).items():
             f.attrs[key] = value
-    os.replace(tmp, path)
 
 
 def _check_metadata(meta: Any, where: str) -> None:
@@ -144,7 +136,7 @@ def write_metadata(dataset_dir, meta: dict) -> None:
     path = Path(dataset_dir) / METADATA_NAME
     _check_metadata(meta, str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write_bytes(path, (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode())
+    write_bytes(path, (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode())
 
 
 def read_metadata(dataset_dir) -> dict:

@@ -39,6 +39,7 @@ import numpy as np
 from nnsph.data.dataset import DatasetError, choose_test_sims, read_metadata
 from nnsph.grid.features import GridWorkspace, flag_grid, rotate_grid, rotate_vectors
 from nnsph.grid.transfer import particles_to_grid
+from nnsph.io.atomic import atomic_path
 
 CHANNELS = ("pressure", "flag", "density", "weight")
 LAYOUT = "frames"
@@ -107,18 +108,13 @@ class FrameGrids:
 
 
 def write_frame_shard(path, arrays: dict[str, np.ndarray], attrs: dict | None = None) -> None:
-    """Write one whole-frame shard atomically (``path.tmp`` then rename), one frame per chunk."""
-    import os
-
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    """Write one whole-frame shard atomically (a temporary file, then rename), one frame per chunk."""
+    with atomic_path(Path(path)) as tmp, h5py.File(tmp, "w") as f:
         for name, arr in arrays.items():
             chunks = (1,) + arr.shape[1:] if arr.ndim > 1 else None
             f.create_dataset(name, data=arr, chunks=chunks, compression="lzf" if arr.ndim > 1 else None)
         for key, value in (attrs or {}).items():
             f.attrs[key] = value
-    os.replace(tmp, path)
 
 
 @dataclass(frozen=True, eq=False)

@@ -52,6 +52,7 @@ import h5py
 import numpy as np
 
 import nnsph
+from nnsph.io.atomic import atomic_path, write_text
 from nnsph.io.trajectory import BOUNDARY, FLUID, TRAJECTORY_FILE, TrajectoryError, read_trajectory
 
 SPLITS = ("train", "valid", "test")
@@ -151,19 +152,13 @@ def _combine_stats(per_traj: list[dict[str, np.ndarray]], dim: int) -> dict[str,
 
 def _write_split(path: Path, trajectories: list[tuple[np.ndarray, np.ndarray]]) -> None:
     """One split file, atomically: groups 00000, 00001, ... with position and particle_type."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with h5py.File(tmp, "w") as f:
-            for j, (pos, ptype) in enumerate(trajectories):
-                g = f.create_group(f"{j:05d}")
-                # one frame per chunk: LagrangeBench reads short windows of consecutive frames
-                g.create_dataset("position", data=pos, dtype=np.float32,
-                                 chunks=(1, *(max(s, 1) for s in pos.shape[1:])), compression="gzip")
-                g.create_dataset("particle_type", data=ptype.astype(np.int32))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        for j, (pos, ptype) in enumerate(trajectories):
+            g = f.create_group(f"{j:05d}")
+            # one frame per chunk: LagrangeBench reads short windows of consecutive frames
+            g.create_dataset("position", data=pos, dtype=np.float32,
+                             chunks=(1, *(max(s, 1) for s in pos.shape[1:])), compression="gzip")
+            g.create_dataset("particle_type", data=ptype.astype(np.int32))
 
 
 def export_lagrangebench(run_dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
@@ -292,7 +287,5 @@ def export_lagrangebench(run_dirs: Sequence[str | os.PathLike], out_dir: str | o
         g = [float(v) for v in next(iter(gravities))]
         meta["gravity"] = g
         meta["g_ext_magnitude"] = float(math.hypot(*g))
-    tmp = out_dir / (METADATA_FILE + ".tmp")
-    tmp.write_text(json.dumps(meta, indent=2) + "\n")
-    os.replace(tmp, out_dir / METADATA_FILE)
+    write_text(out_dir / METADATA_FILE, json.dumps(meta, indent=2) + "\n")
     return meta

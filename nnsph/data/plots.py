@@ -25,6 +25,7 @@ import h5py
 import numpy as np
 
 from nnsph.data.dataset import DatasetError, read_metadata, split_by_simulation
+from nnsph.io.atomic import save_figure
 
 PLOT_MAX_ROWS = 2_000_000
 #: The thesis compares the histograms on this normalised-pressure interval (section 5.3).
@@ -201,13 +202,7 @@ def _figure(width: float, height: float, top: float = 0.83, **adjust):
 
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    save_figure(fig, path, format="png")
     return path
 
 

@@ -8,15 +8,14 @@ blew up is shorter), and their fluid particles must correspond one to one (same 
 
 from __future__ import annotations
 
-import json
 import math
 import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numba import njit, prange
 
+from nnsph.io.atomic import write_json
 from nnsph.io.trajectory import Trajectory, solid_mask_from_attrs
 from nnsph.sph.kernel import SUPPORT, W
 
@@ -416,8 +415,5 @@ def evaluate_pair(
     }
     report = _jsonable(report)
     if out_json is not None:
-        out = Path(out_json)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(report, indent=2))
-        os.replace(tmp, out)
+        write_json(out_json, report)
     return report

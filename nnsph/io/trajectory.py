@@ -25,6 +25,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from nnsph.io.atomic import atomic_path
+
 TRAJECTORY_FILE = "trajectory.h5"
 FLUID, BOUNDARY = 0, 1
 
@@ -137,13 +139,12 @@ def _write_extra(f: h5py.File, key: str, value: Any) -> None:
 def write_trajectory(path: str | os.PathLike, traj: Trajectory) -> Path:
     """Write `traj` to `path` (a file, or a run directory meaning DIR/trajectory.h5) atomically.
 
-    The data goes to `<path>.h5.tmp` in the same folder first and replaces `path` only once
+    The data goes to a temporary file in the same folder first and replaces `path` only once
     complete, so readers never see a half-written file and an old file survives a failed write.
     Returns the final path.
     """
     path = _resolve(path)
-    tmp = path.with_suffix(".h5.tmp")
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             for name in (*_VECTOR_DATASETS, *_SCALAR_DATASETS):
                 data = getattr(traj, name)
@@ -164,10 +165,6 @@ def write_trajectory(path: str | os.PathLike, traj: Trajectory) -> Path:
                 _write_extra(f, key, value)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -13,14 +13,13 @@ neighbours for the viscosity, reported with it under "viscosity (shared)".
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from nnsph.io.atomic import save_figure, write_json
 from nnsph.scene.config import Scene
 from nnsph.sph.solver import SimulationError, SPHParams, Timers, WCSPHPressure, make_simulation
 
@@ -39,13 +38,6 @@ NEURAL_OPS = (("density_grid", "density_grid"), ("pseudo_pressure_grid", "pseudo
 ORACLE_OPS = WCSPH_OPS + (("forces_to_grid", "forces_to_grid"), ("interpolation", "interpolation"))
 STRIP_EVERY = 40  # thesis Figures 5.3-5.5: every 40th frame
 STRIP_PANELS = 8
-
-
-def _atomic_json(path: Path, data: dict) -> Path:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
-    return path
 
 
 # ---------------------------------------------------------------- evaluate
@@ -76,11 +68,7 @@ def plot_series(report: dict, out_dir: Path, labels=("WCSPH", "neural")) -> list
         ax.legend()
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        path = out_dir / f"{name}.png"
-        tmp = path.with_name(path.stem + ".tmp.png")
-        fig.savefig(tmp)
-        os.replace(tmp, path)
-        paths.append(path)
+        paths.append(save_figure(fig, out_dir / f"{name}.png"))
     return paths
 
 
@@ -133,7 +121,7 @@ def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None 
                       "n_clipped": res.n_clipped},
         "files": [str(p) for p in files],
     }
-    _atomic_json(out / "metrics.json", report)
+    write_json(out / "metrics.json", report)
     return report
 
 
@@ -278,4 +266,4 @@ def write_bench_json(path, result: dict) -> Path:
     """Write a `bench` result (or a list of them) atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return _atomic_json(path, result)
+    return write_json(path, result)

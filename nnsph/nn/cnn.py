@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -50,6 +49,8 @@ import numpy as np
 import torch
 import torch.nn.functional as Fn
 from torch import nn
+
+from nnsph.io.atomic import save_figure, torch_save
 
 W_MIN = 0.25  # particle weight below which a cell is not treated as fluid in the divergence term
 
@@ -196,12 +197,6 @@ class CNNResult:
     epochs_this_run: int
 
 
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def _evaluate(net, data, idx, div, args, batch: int) -> tuple[float, float, float]:
     tot = cf = cd = 0.0
     n = 0
@@ -299,7 +294,7 @@ def train_cnn(dataset_dir, out_dir, config: CNNConfig = CNNConfig(), *, resume: 
                             "test_cost": te[0], "test_force": te[1], "test_div": te[2],
                             "train_force_rel": tr[1] / zero_tr, "test_force_rel": te[1] / zero_te,
                             "seconds": time.perf_counter() - te0})
-            _atomic_save({"net": net.state_dict(), "opt": opt.state_dict(), "history": history,
+            torch_save({"net": net.state_dict(), "opt": opt.state_dict(), "history": history,
                           "config": asdict(config), "dataset_hash": data_hash}, ckpt_path)
             bar.update(job, advance=1, train=f"{tr[0]:.3e}", test=f"{te[0]:.3e}")
     seconds = time.perf_counter() - t0
@@ -338,7 +333,4 @@ def _plot_history(history: list[dict], path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from nnsph.io.atomic import torch_save
 from nnsph.nn.model import MLP
 from nnsph.sph.kernel import SUPPORT
 
@@ -130,10 +130,7 @@ def save_model(path, model: MLP, meta: dict) -> Path:
         "meta": meta,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-    return path
+    return torch_save(payload, path)
 
 
 def load_model(path) -> LoadedModel:

@@ -3,13 +3,14 @@ Gaussian moving average."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from nnsph.io.atomic import save_figure
 
 
 def gaussian_smooth(y: np.ndarray, sigma: float) -> np.ndarray:
@@ -54,7 +55,4 @@ def plot_cost(history: Sequence[dict], path, sigma: float | None = None) -> Path
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png")
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path, format="png")

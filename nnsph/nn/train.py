@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -31,6 +30,7 @@ from nnsph.data.dataset import (
     load_dataset,
     split_by_simulation,
 )
+from nnsph.io.atomic import torch_save, write_text
 from nnsph.nn.model import DEFAULT_HIDDEN, MLP, c0_sum, cost_grad_, xavier_init_
 from nnsph.nn.modelfile import save_model, spec_from_metadata
 from nnsph.nn.plots import plot_cost
@@ -155,20 +155,12 @@ def train_epoch(trainer: FlatAdam, x: torch.Tensor, y: torch.Tensor, batch_size:
                 on_batches(b)
 
 
-def _atomic_torch_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def _write_history(path: Path, history: list[dict]) -> None:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=HISTORY_COLUMNS, lineterminator="\n")
     writer.writeheader()
     writer.writerows(history)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
+    write_text(path, buf.getvalue())
 
 
 def _load_checkpoint(path: Path) -> dict:
@@ -268,7 +260,7 @@ def _initial_state(net: MLP, config: TrainConfig, n_train: int, ckpt_path: Path,
 def _save_checkpoint(path: Path, config: TrainConfig, data_hash: str, trainer: FlatAdam,
                      shuffle: torch.Generator, history: list[dict]) -> None:
     """Everything a resumed run needs to continue bit-identically (atomic write)."""
-    _atomic_torch_save({
+    torch_save({
         "format": CHECKPOINT_FORMAT,
         "config": config.to_json(),
         "dataset_hash": data_hash,
