@@ -302,6 +302,7 @@ def write_report(out: Path, sc: Scale) -> Path:
     L.append("")
     # bars
     L += _quality_bars(metrics)
+    L += _closing_the_gaps(out, metrics)
     # strips
     L += ["## Frame strips (WCSPH above, model below; thesis Figures 5.3-5.5, 5.8-5.10, 5.14-5.16)", ""]
     for m in ALL_MODELS:
@@ -366,6 +367,60 @@ def _quality_bars(metrics: dict) -> list[str]:
     return L + [""]
 
 
+def _best_test_epoch(model_dir: Path) -> tuple[int, float, float] | None:
+    """(best epoch, its held-out test cost, the last epoch's) from a per-cell model's history.csv."""
+    import csv
+
+    path = model_dir / "history.csv"
+    if not path.exists():
+        return None
+    with path.open() as f:
+        costs = [float(r["test_cost"]) for r in csv.DictReader(f)]
+    if not costs:
+        return None
+    k = int(np.argmin(costs))
+    return k + 1, costs[k], costs[-1]
+
+
+def _closing_the_gaps(out: Path, metrics: dict) -> list[str]:
+    """What the numbers say would close the missed bars (issue 6 asks for it beside the table)."""
+    L = ["### What would close the gaps", ""]
+    rest = metrics.get(("model3", "resting_fluid")) or next((v for (m, s), v in metrics.items() if s == "resting_fluid"), None)
+    dam = metrics.get(("model3", "dam_break")) or next((v for (m, s), v in metrics.items() if s == "dam_break"), None)
+    if rest and dam:
+        wc_rest, peak = scalar(rest, "reference", "rest_speed"), scalar(dam, "reference", "peak_mean_speed")
+        if wc_rest is not None and peak:
+            L.append(f"- The rest-speed bar, 1% of the dam break's peak mean speed ({_fmt(0.01 * peak)} cells/s), is "
+                     f"below WCSPH's own rest speed ({_fmt(wc_rest)}): a model has to be calmer than the reference "
+                     "solver, which the grid-pressure baseline of issue 7 is (`docs/ablation/grid_pressure.md`).")
+    for m in MODELS:
+        best = _best_test_epoch(out / "models" / m)
+        if best and best[0] < 0.9 * len(open(out / "models" / m / "history.csv").read().splitlines()):
+            L.append(f"- {m}: the held-out test cost is lowest at epoch {best[0]} ({_fmt(best[1])}) and "
+                     f"{_fmt(best[2])} after the last epoch: early stopping on a validation split, not more epochs.")
+    def compression(m, sc):
+        r = metrics.get((m, sc))
+        return None if r is None else scalar(r, "model", "density_error_mean") / max(
+            scalar(r, "reference", "density_error_mean"), 1e-12)
+
+    ratios = [c for m in MODELS for sc in SCENES if (c := compression(m, sc)) is not None]
+    if ratios:
+        L.append(f"- Compression (mean density error, {_fmt(min(ratios))}x to {_fmt(max(ratios))}x WCSPH's for the "
+                 "per-cell models): the features explain little of the targets (`docs/ablation/feature_ablation.md`); "
+                 "partition-of-unity (B-spline) transfers with wall particles, a 5x5 neighbourhood with the density "
+                 "grid and per-cell pressure scaling help one-step accuracy, and rollout (multi-step) training is the "
+                 "untried step (issue 7).")
+    cnn = [compression(CNN, sc) for sc in SCENES]
+    if all(c is not None for c in cnn) and ratios:
+        below = sum(all(cnn[k] < c for m in MODELS if (c := compression(m, sc)) is not None)
+                    for k, sc in enumerate(SCENES))
+        fd = scalar(metrics[(CNN, "dam_break")], "model", "front_deviation")
+        L.append(f"- The whole-field U-Net (issue 8) compresses less than every per-cell model on {below} of "
+                 f"{len(SCENES)} scenes, but its dam front is {_fmt(fd)} off: its look-ahead penalty weighs "
+                 "compression only, not the flow.")
+    return L + [""]
+
+
 def _timing_table(bench: dict) -> list[str]:
     if not bench:
         return []
@@ -379,8 +434,10 @@ def _timing_table(bench: dict) -> list[str]:
     for op in first["neural"]:
         L.append(f"| model {op} | {_fmt(THESIS_NEURAL.get(op))} | " + " | ".join(_fmt(b['neural'].get(op)) for b in bench.values()) + " |")
     L.append("| ratio model / WCSPH | 3.98 | " + " | ".join(_fmt(b["ratio"]) for b in bench.values()) + " |")
-    L += ["", f"{first['n_fluid']} fluid particles, {first['threads']} thread(s); viscosity (shared by both, not a pressure-force "
-          "operation) is reported in bench.json.", ""]
+    L += ["", f"{first['n_fluid']} fluid particles, {first['threads']} thread(s), mean per step over "
+          f"{first.get('window', 'the timed steps')} (as Table 6.1); rows timed one by one, overall by one timer "
+          "around each solver's whole call; viscosity (shared by both, not a pressure-force operation) is reported "
+          "in bench.json.", ""]
     return L
 
 
