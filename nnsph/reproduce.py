@@ -396,8 +396,10 @@ def _closing_the_gaps(out: Path, metrics: dict) -> list[str]:
     for m in MODELS:
         best = _best_test_epoch(out / "models" / m)
         if best and best[0] < 0.9 * len(open(out / "models" / m / "history.csv").read().splitlines()):
-            L.append(f"- {m}: the held-out test cost is lowest at epoch {best[0]} ({_fmt(best[1])}) and "
-                     f"{_fmt(best[2])} after the last epoch: early stopping on a validation split, not more epochs.")
+            L.append(f"- {m}: the held-out one-step test cost is lowest at epoch {best[0]} ({_fmt(best[1])}), "
+                     f"{_fmt(best[2])} after the last epoch. That cost does not rank rollouts, though: model 3 "
+                     "stopped at its best epoch simulates worse (`docs/ablation/early_stopping.md`), so a "
+                     "validation criterion would have to be a rollout metric.")
     def compression(m, sc):
         r = metrics.get((m, sc))
         return None if r is None else scalar(r, "model", "density_error_mean") / max(
