@@ -9,7 +9,7 @@ N and support). With PySPH installed (in this interpreter, or in the one `--pysp
 names), its dam break (`benchmarks/pysph_dam_break.py`: cubic spline, h = dx) also runs here at
 each size and thread count, and the table gets the ratio measured in the same run. Caveat,
 measured with PySPH 1.0b2 from PyPI on this machine: its stock example at h = dx runs 5-30x
-slower than the issue's PySPH figures (11.6 ms at 5k 1T, 770 ms at 80k 2T) and segfaults after
+slower than the issue's PySPH figures (11.6 ms at 5k 1T; 770 ms at 80k 2T in a 3-step run) and segfaults after
 a few dozen steps at 20k and more, so the issue's figures stay the reference.
 """
 
@@ -19,13 +19,16 @@ import argparse
 import importlib.util
 import json
 import math
+import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import llvmlite.binding as llvm
 import numba
 
+from nnsph.io.atomic import write_json
 from nnsph.scene.config import scene_from_dict
 from nnsph.sph.solver import Timers, make_simulation
 
@@ -128,14 +131,9 @@ def main() -> None:
             print(f"  {tool:<20} n={n:>6}: {t1} / {t2} ms   {ratio}")
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    import platform
-
-    import llvmlite.binding as llvm
-
-    machine = {"cpu": _cpu_name(), "llvm_cpu": llvm.get_host_cpu_name(), "cores": numba.config.NUMBA_NUM_THREADS, "python": platform.python_version(),
-               "numba": numba.__version__, "date": time.strftime("%Y-%m-%d")}
-    out.write_text(json.dumps({"numba_threads_max": numba.config.NUMBA_NUM_THREADS, "machine": machine,
-                               "rows": rows}, indent=1))
+    machine = {"cpu": _cpu_name(), "llvm_cpu": llvm.get_host_cpu_name(), "cores": numba.config.NUMBA_NUM_THREADS,
+               "python": platform.python_version(), "numba": numba.__version__, "date": time.strftime("%Y-%m-%d")}
+    write_json(out, {"numba_threads_max": numba.config.NUMBA_NUM_THREADS, "machine": machine, "rows": rows}, indent=1)
     print(f"\nwrote {out}")
 
 
@@ -146,8 +144,6 @@ def _cpu_name() -> str:
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    import platform
-
     return platform.processor() or "unknown"
 
 

@@ -138,14 +138,14 @@ def run_steps(scene: Scene) -> int:
 
 
 def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk: int, clock: str,
-                      progress=None) -> dict:
+                      whole_run: bool = False, progress=None) -> dict:
     """{name: (per-step ms by timer section, steps timed, status)} for each pressure model.
 
     models: {name: (pressure model, timed sections or None for all)}. The simulations advance
     in turns of `chunk` steps so that they share the machine's load; each section's time is the
-    mean over the turns of their per-step means (the median of the turns when the run is a
-    short window: the whole run's mean must weigh its early and late phases alike).
-    progress(done, total) is called after each turn.
+    median over the turns of its per-step mean, or with `whole_run` the mean (the whole run's
+    average must weigh its early and late phases alike). progress(done, total) is called before
+    each turn.
     """
     tick = time.process_time if clock == "process" else time.perf_counter  # process: Table 6.1's clock
     sims = {k: make_simulation(scene, m, timers=Timers(enabled=True, clock=tick, only=only))
@@ -161,7 +161,6 @@ def _interleaved_runs(scene: Scene, models: dict, steps: int, warmup: int, chunk
         except SimulationError as err:
             status[k] = str(err)
 
-    whole_run = steps + warmup >= run_steps(scene)
     for k in sims:  # compiles, and lets the column start moving
         advance(k, warmup)
     for start in range(0, steps, chunk):
@@ -227,16 +226,17 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
         raise ValueError(f"clock must be 'process' or 'wall', not {clock!r}")
     total = run_steps(scene)
     steps = max(total - warmup, 1) if steps is None else steps
+    whole_run = warmup + steps >= total
     try:
         pressure_model = neural_pressure_model(scene, model, backend)
         runs = _interleaved_runs(scene, {"wcsph": (WCSPHPressure(fuse=False), None),
                                          "neural": (pressure_model, None),
                                          "wcsph_whole": (WCSPHPressure(fuse=False), WHOLE),
                                          "neural_whole": (neural_pressure_model(scene, model, backend), WHOLE)},
-                                 steps, warmup, chunk, clock, progress)
+                                 steps, warmup, chunk, clock, whole_run, progress)
     finally:
         torch.set_num_threads(torch_threads)
-    (wc_ms, wc_steps, wc_status), (nn_ms, nn_steps, nn_status) = runs["wcsph"], runs["neural"]
+    (wc_ms, wc_steps, _), (nn_ms, nn_steps, _) = runs["wcsph"], runs["neural"]
     wc_whole, nn_whole = runs["wcsph_whole"][0], runs["neural_whole"][0]
     wcsph = {label: wc_ms.get(sec, 0.0) for label, sec in WCSPH_OPS}
     ops = ORACLE_OPS if pressure_model.name == "oracle" else NEURAL_OPS
@@ -249,7 +249,7 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
         "scene": scene.name, "n_fluid": n_fluid, "grid": list(scene.shape), "threads": n_threads, "clock": clock,
         "backend": backend if pressure_model.name == "neural" else None, "solver": pressure_model.name,
         "steps": {"wcsph": wc_steps, "neural": nn_steps}, "warmup": warmup,
-        "window": "whole run" if warmup + steps >= total else f"steps {warmup}-{warmup + steps} of {total}",
+        "window": "whole run" if whole_run else f"steps {warmup}-{warmup + steps} of {total}",
         "active_cells_mean": pressure_model.active_total / calls if calls else None,
         "wcsph": wcsph, "neural": neural, "ops_sum": ops_sum,
         "shared": {"wcsph": {"viscosity": wc_ms.get("viscosity", 0.0), "integration": wc_ms.get("integration", 0.0)},

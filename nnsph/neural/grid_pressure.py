@@ -12,7 +12,8 @@ energy-consistent gradient. Per step, for the fluid in the simulation's order:
    force can pump energy into the fluid, which the per-cell regressions do.
 
 rho_out, p_out get the interpolated density (in rho0 units) and pressure. Measured in
-`docs/ablation/grid_pressure.md`: calmer than WCSPH at rest, no bursts, 5-22x its compression.
+`docs/ablation/grid_pressure.md`: calmer than WCSPH at rest, no bursts, 5-22x its compression over 150 frames
+(5.6-52x over 300).
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ import numpy as np
 from numba import njit, prange
 
 from nnsph.grid.bspline import grad_interp_bspline, interp_bspline, splat_bspline
+from nnsph.neural.pressure import GRID_EOS  # the --model value
 from nnsph.scene.config import Scene
 from nnsph.sph.solver import SPHParams
 
-GRID_EOS = "grid_eos"  # --model value
 ORDER = 3  # cubic B-splines
 
 

@@ -52,6 +52,7 @@ from nnsph.sph.solver import SPHParams, Timers, WCSPHPressure
 
 ORACLE = "oracle"  # --model value that selects `OraclePressure`
 THESIS = "thesis"  # --model preset: the bundled thesis-faithful model (thesis model 3)
+GRID_EOS = "grid_eos"  # --model preset: `nnsph.neural.grid_pressure.GridEOSPressure`
 _QUANTITY_ALIASES = {"p": "pressure", "pressure": "pressure", "flag": "flag"}
 _OFF = Timers()  # disabled timers: sections are no-ops
 
@@ -215,13 +216,13 @@ def neural_pressure_fused(x, dx, h, m0, rho0, p0, gamma, V0, corner, wts, q, scr
                           bias, scale, written, n_written, f_grid, rho_out, p_out, f_out):
     """Steps 1-4 of the neural pressure force in one call: the same kernels, in the same order,
     as `NeuralPressure`'s per-operation path (so the same result to the bit), without the
-    Python dispatch between them (about 10 calls; a third of the step at the thesis's 512
-    particles).
+    Python dispatch between them (about 10 calls; the fused call measured 0.79-0.93x of the
+    per-operation one at the thesis's 512 particles).
 
     x [n, 2] fluid positions; corner, wts, q [n] splat buffers (`GridWorkspace`); scratch
     [>= threads, >= nx * ny], threads = numba.get_num_threads(); grids (nx, ny) rho_grid,
-    p_grid, flags, read, row_hit, hit; counts [nx + 1], cells_buf [nx * ny]; feats, pred [nx * ny, 18 / 2] float32; W, b, sizes,
-    mlp_scratch of `FusedMLP`; bias [nx * ny, 2] zero-pressure outputs, scale = force_max;
+    p_grid, flags, read, row_hit, hit; counts [nx + 1], cells_buf [nx * ny]; feats, pred
+    [nx * ny, 18 / 2] float32; W, b, sizes, mlp_scratch of `FusedMLP`; bias [nx * ny, 2] zero-pressure outputs, scale = force_max;
     written [nx * ny]: flat cells holding a force in f_grid (nx, ny, 2), the first n_written
     valid (cleared here, then replaced by this call's cells). Outputs rho_out, p_out [n],
     f_out [n, 2]. Returns the number of cells evaluated.
@@ -298,12 +299,15 @@ class NeuralPressure(GridModel):
             f_flat = ws.f_grid.reshape(-1, 2)
             zero_rows(f_flat, self._written[: self._n_written])  # the rest of the grid is zero already
             debias_to_grid(pred, cells, self.bias, self.force_max, f_flat)
-            self._n_written = cells.shape[0]
-            self._written[: self._n_written] = cells
-        self.n_active = int(cells.shape[0])
-        self.active_total += self.n_active
-        self.calls += 1
+            self._written[: cells.shape[0]] = cells
+        self._record(int(cells.shape[0]))
         return ws.f_grid
+
+    def _record(self, m: int) -> None:
+        """Book-keeping of a call that evaluated (and wrote the forces of) m cells."""
+        self._n_written = self.n_active = m
+        self.active_total += m
+        self.calls += 1
 
     def _fused(self, x, rho_out, p_out, f_out) -> None:
         """The whole step in one call (`neural_pressure_fused`)."""
@@ -312,12 +316,10 @@ class NeuralPressure(GridModel):
         n = ws.n
         m = neural_pressure_fused(
             x, ws.dx, ws.h, self.m, self.rho0, self.p0, self.gamma, ws.V0, ws._corner[:n], ws._wts[:n], ws._q[:n],
-            ws._scratch, numba.get_num_threads(), ws.rho_grid, ws.p_grid, self.flags, self._read, self._row_hit, self._hit, self._counts,
-            ws.cells, ws.features, mlp.W, mlp.b, mlp.sizes, self.pred, mlp.scratch, self.bias, self.force_max,
-            self._written, self._n_written, ws.f_grid, rho_out, p_out, f_out)
-        self._n_written = self.n_active = m
-        self.active_total += m
-        self.calls += 1
+            ws._scratch, numba.get_num_threads(), ws.rho_grid, ws.p_grid, self.flags, self._read, self._row_hit,
+            self._hit, self._counts, ws.cells, ws.features, mlp.W, mlp.b, mlp.sizes, self.pred, mlp.scratch,
+            self.bias, self.force_max, self._written, self._n_written, ws.f_grid, rho_out, p_out, f_out)
+        self._record(m)
 
     def __call__(self, sim, rho_out, p_out, f_out, a_out):
         x, t = sim.x, sim.timers
@@ -371,7 +373,7 @@ def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
     """
     if model_dir is not None and str(model_dir) == ORACLE:
         return OraclePressure(scene)
-    if model_dir is not None and str(model_dir) == "grid_eos":
+    if model_dir is not None and str(model_dir) == GRID_EOS:
         from nnsph.neural.grid_pressure import GridEOSPressure
 
         return GridEOSPressure(scene)
