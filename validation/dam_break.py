@@ -4,9 +4,10 @@ A column of width L and height 2L at the left wall of a 4L-wide tank is released
 Front position Z = x_front / L against T = t sqrt(2 g / L) is compared with
 `validation/reference/dam_break_front.csv` (copied from the project's reference data, sources
 in its README). Prints the max relative deviation from Koshizuka & Oka over T in [0, 3]
-(target: within 10%) and writes a plot.
+(target: within 10%) and writes a plot. The default L = 16 is the column of the bundled
+`dam_break` scene (thesis Figure 5.3), the resolution every training set is generated at.
 
-    python validation/dam_break.py [--L 25] [--boundary no_slip|free_slip] [--out validation/results]
+    python validation/dam_break.py [--L 16] [--boundary no_slip|free_slip] [--out validation/results]
     python validation/dam_break.py --sweep 16,20,25,30     # resolution study -> dam_break_sweep.{json,md}
 
 The sweep reports, per column width L (cells), the max deviation over T in [0, 3] from
@@ -91,12 +92,13 @@ def sweep(Ls: list[int], out: Path, boundary: str = "no_slip") -> list[dict]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--L", type=int, default=25, help="column width in cells")
+    ap.add_argument("--L", type=int, default=16,
+                    help="column width in cells (default: the bundled dam_break's column, thesis 64 x 64 grid)")
     ap.add_argument("--boundary", default="no_slip", choices=["no_slip", "free_slip"])
     ap.add_argument("--dt", default="0.001", help='time step [s] or "auto" (CFL from the sound speed)')
     ap.add_argument("--hydrostatic", action="store_true",
                     help="start the column compressed to hydrostatic equilibrium (default: uncompressed, as the "
-                         "bundled scenes; measured: 11.2%% instead of 10.4%% at L = 25)")
+                         "bundled scenes; measured: 7.7%% instead of 7.6%% at L = 16, 11.2%% instead of 10.4%% at L = 25)")
     ap.add_argument("--out", default="validation/results")
     ap.add_argument("--sweep", default=None, help="comma-separated column widths: a resolution study instead")
     a = ap.parse_args()
