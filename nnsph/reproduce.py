@@ -63,9 +63,19 @@ def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _done(stage_dir: Path, key: dict) -> bool:
+def _done(stage_dir: Path, key: dict, legacy: dict | None = None) -> bool:
+    """Stage finished with this key (or, for folders written before 2026-12-12, the legacy key)."""
     f = stage_dir / "stage.json"
-    return f.exists() and json.loads(f.read_text()).get("key") == _hash(key)
+    if not f.exists():
+        return False
+    saved = json.loads(f.read_text()).get("key")
+    return saved == _hash(key) or (legacy is not None and saved == _hash(legacy))
+
+
+def _config_key(cfg) -> dict:
+    """A generation config as a stage key: only the fields set away from their defaults, so a
+    package update that adds a default-valued field does not invalidate finished stages."""
+    return cfg.model_dump(mode="json", exclude_defaults=True)
 
 
 def _mark(stage_dir: Path, key: dict, extra: dict | None = None) -> None:
@@ -91,20 +101,22 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
     for k, m in enumerate(ALL_MODELS, 1):
         ddir = out / "datasets" / m
         cfg, _ = load_config("cnn_default" if m == CNN else f"thesis_model{k}")
-        key = {"config": cfg.model_dump(mode="json"), "frames": sc.data_frames}
-        if not _done(ddir, key):
+        key = {"config": _config_key(cfg), "frames": sc.data_frames}
+        legacy = {"config": cfg.model_dump(mode="json"), "frames": sc.data_frames}  # keys before 2026-12-12
+        if not _done(ddir, key, legacy):
             console.rule(f"dataset {m}")
             generate(cfg, ddir, workers=workers, resume=resume or ddir.exists(), frames=sc.data_frames)
             _mark(ddir, key)
         mdir = out / "models" / m
         tcfg = CNNConfig(epochs=sc.cnn_epochs) if m == CNN else TrainConfig(epochs=sc.epochs)
-        mkey = {"dataset": key, "train": asdict(tcfg) if m == CNN else tcfg.to_json()}
-        if not _done(mdir, mkey):
+        train = asdict(tcfg) if m == CNN else tcfg.to_json()
+        mkey, mlegacy = {"dataset": key, "train": train}, {"dataset": legacy, "train": train}
+        if not _done(mdir, mkey, mlegacy):
             train_jobs.append((str(ddir), str(mdir), tcfg, mkey))
         for scene_name in SCENES:
             edir = out / "eval" / m / scene_name
             ekey = {"model": mkey, "scene": scene_name, "frames": sc.eval_frames, "video": sc.video}
-            if not _done(edir, ekey):
+            if not _done(edir, ekey, {**ekey, "model": mlegacy}):
                 eval_jobs.append((scene_name, str(mdir), str(edir), sc.eval_frames, sc.video, ekey))
     # the three trainings, then the nine evaluations, are independent: run them side by side
     if train_jobs:

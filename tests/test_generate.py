@@ -1,5 +1,6 @@
 """Dataset generation: rotation consistency, zero-sample dropping, Dask run, resume, errors."""
 
+import json
 import tomllib
 
 import h5py
@@ -8,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from nnsph.cli.main import app
-from nnsph.data.dataset import DatasetError, load_dataset, read_metadata
+from nnsph.data.dataset import DatasetError, dataset_hash, load_dataset, read_metadata
 from nnsph.data.generate import FrameFeatures, SimTask, load_config, plan, run_task
 from nnsph.grid.features import rotate_grid, rotate_vectors
 from nnsph.run import simulate
@@ -137,6 +138,21 @@ def test_generate_with_dask_and_resume(tmp_path):
     assert (out / "shard-0000.h5").stat().st_mtime_ns == mtime0
     again = load_dataset(out)
     assert np.array_equal(again.features, ds.features) and np.array_equal(again.sim, ds.sim)
+    # a resume with nothing to do keeps metadata.json byte for byte, and so the dataset hash that
+    # model checkpoints record, even if the package's config gained a default-valued field since
+    meta_path = out / "metadata.json"
+    old = json.loads(meta_path.read_text())
+    old["config"].pop("position_noise")                  # as written before that field existed
+    meta_path.write_text(json.dumps(old))
+    h0 = dataset_hash(out)
+    r = runner.invoke(app, ["generate", str(cfg), "--out", str(out), "--workers", "0", "--frames", "3", "--resume"])
+    assert r.exit_code == 0, r.output
+    assert dataset_hash(out) == h0
+    # but a resume that had to redo a shard writes fresh metadata
+    (out / "shard-0001.h5").unlink()
+    r = runner.invoke(app, ["generate", str(cfg), "--out", str(out), "--workers", "0", "--frames", "3", "--resume"])
+    assert r.exit_code == 0, r.output
+    assert "position_noise" in read_metadata(out)["config"]
     # a corrupt shard is a clear error when loading
     (out / "shard-0000.h5").write_bytes(b"truncated")
     with pytest.raises(DatasetError, match="shard-0000.h5"):

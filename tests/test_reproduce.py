@@ -52,3 +52,20 @@ def test_demo_code_path_on_a_short_run(tmp_path, monkeypatch):
     for f in ("side_by_side.mp4", "strip_pair.png", "metrics.json", "timing.md"):
         assert (tmp_path / "demo" / f).stat().st_size > 0, f
     assert "pressure-force time per step" in r.output and "thesis: 3.98x" in r.output
+
+
+def test_stage_keys_survive_new_default_fields(tmp_path):
+    from nnsph.data.generate import load_config
+    from nnsph.reproduce import _config_key, _done, _mark
+
+    cfg, _ = load_config("thesis_model3")
+    key = {"config": _config_key(cfg), "frames": 24}
+    assert "position_noise" not in key["config"] and key["config"]["pressure_source"] == "actual"
+    # a field set away from its default is part of the key
+    assert _config_key(cfg.model_copy(update={"position_noise": 0.03}))["position_noise"] == 0.03
+    # a stage finished under the old full-dump key is still found, under a new key too
+    legacy = {"config": cfg.model_dump(mode="json"), "frames": 24}
+    _mark(tmp_path / "a", legacy)
+    assert _done(tmp_path / "a", key, legacy) and not _done(tmp_path / "a", key)
+    _mark(tmp_path / "b", key)
+    assert _done(tmp_path / "b", key) and not _done(tmp_path / "b", {**key, "frames": 25})

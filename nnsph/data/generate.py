@@ -30,7 +30,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 import nnsph
-from nnsph.data.dataset import DatasetError, write_metadata, write_shard
+from nnsph.data.dataset import DatasetError, read_metadata, write_metadata, write_shard
 from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, active_cells, cell_features_at, flag_grid, \
     rotate_grid, rotate_vectors
 from nnsph.scene.config import Scene, SceneError, load_scene, scene_from_dict, scene_to_toml
@@ -346,8 +346,24 @@ def generate(cfg: GenerateConfig, out_dir: str | os.PathLike, workers: int | Non
     for i in infos:
         i.pop("file_index", None)
     meta = _metadata(cfg, tasks, infos)
+    if not todo and resume:
+        old = _existing_metadata(out)
+        if old is not None and all(old.get(k) == meta.get(k) for k in DATA_KEYS):
+            return old  # nothing new: keep the file, and with it the dataset hash models record
     write_metadata(out, meta)
     return meta
+
+
+# what identifies the data of a dataset folder; "config" and "nnsph_version" may change with the
+# package (a new config field with a default) without changing a byte of the data
+DATA_KEYS = ("shards", "shards_info", "counts", "normalization", "feature_order", "grid", "split", "pressure_source")
+
+
+def _existing_metadata(out: Path) -> dict | None:
+    try:
+        return read_metadata(out)
+    except DatasetError:
+        return None
 
 
 def _run_all(todo, out, workers, scheduler, progress, n_total, n_done):
