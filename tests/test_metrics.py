@@ -22,6 +22,7 @@ from nnsph.eval import (
     mse20,
     rest_speed,
     sph_density,
+    volume_error,
 )
 from nnsph.io import Trajectory, solid_mask_from_attrs
 from nnsph.sph.kernel import W_np
@@ -94,6 +95,33 @@ def test_compressed_lattice_has_known_density_error():
     err_mean, err_max = density_error(traj_of(pts[None], kinds=kinds), RHO0, H, mass)
     np.testing.assert_allclose(err_mean, expected, rtol=1e-10)
     np.testing.assert_allclose(err_max, expected, rtol=1e-10)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.37, 0.5])
+def test_volume_error_sees_volume_not_arrangement(offset):
+    # a walled rest lattice at any offset to the grid: no volume error (partition of unity)
+    pts, kinds = walled_block(n=10, layers=3)
+    pts = pts + offset + 1.0
+    fluid = kinds == 0
+    grid = (20, 20)
+    assert volume_error(traj_of(pts[None], kinds=kinds), 1.0, 1.0, grid)[0] < 1e-12
+    # a lattice compressed by c in both directions: 1 / c^2 - 1 in volume, in the interior
+    c = 0.95
+    centre = pts[fluid].mean(axis=0)
+    squeezed = pts.copy()
+    squeezed = centre + (squeezed - centre) * c
+    inner = fluid & (np.abs(pts - centre).max(axis=1) < 2.5)
+    err = volume_error(traj_of(squeezed[None], kinds=np.where(inner, 0, 1).astype(np.int8)), 1.0, 1.0, grid)[0]
+    assert err == pytest.approx(1 / c**2 - 1, rel=0.02)
+    # pairing: every other interior fluid particle moved 0.4 cells towards its right neighbour.
+    # The SPH summation (support 2h) reads 0.090 compression, the volume measure 0.022-0.031
+    paired = pts.copy()
+    movers = fluid & (np.round(pts[:, 0] - offset - 1.0).astype(int) % 2 == 0) & (np.abs(pts - centre).max(axis=1) < 4)
+    paired[movers, 0] += 0.4
+    tr = traj_of(paired[None], kinds=kinds)
+    sph = density_error(tr, RHO0, H, RHO0 / lattice_sum(1.0))[0][0]
+    vol = volume_error(tr, 1.0, 1.0, grid)[0]
+    assert sph > 0.08 and vol < 0.4 * sph
 
 
 def test_under_dense_particles_count_as_zero_error():

@@ -23,8 +23,8 @@ from pathlib import Path
 from nnsph.neural.evaluate import bench, evaluate
 from nnsph.scene.config import load_scene
 
-METRICS = ("density_error_mean", "density_error_max", "rest_speed", "front_deviation", "ejected_fraction", "mse20",
-           "chamfer_mean", "in_solids", "escaped")
+METRICS = ("density_error_mean", "density_error_max", "volume_error_mean", "rest_speed", "front_deviation",
+           "ejected_fraction", "mse20", "chamfer_mean", "in_solids", "escaped")
 HELD_OUT = ("block_into_pool", "two_columns", "dam_break_wide")
 
 

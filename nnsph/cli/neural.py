@@ -58,8 +58,8 @@ def evaluate_command(
     run = report["run"]
     t = Table("metric", "WCSPH", run["solver"], title=f"{sc.name}: WCSPH vs {run['solver']} ({run['n_fluid']} fluid particles)")
     ref, mod = report["reference"], report["model"]
-    for key in ("n_frames", "density_error_mean", "density_error_max", "rest_speed", "ejected_fraction",
-                "impact_frame", "in_solids", "escaped"):
+    for key in ("n_frames", "density_error_mean", "density_error_max", "volume_error_mean", "rest_speed",
+                "ejected_fraction", "impact_frame", "in_solids", "escaped"):
         t.add_row(key, _fmt(ref[key]), _fmt(mod[key]))
     t.add_row("steps/s", _fmt(run["reference"]["steps_per_s"]), _fmt(run["model_run"]["steps_per_s"]))
     console.print(t)

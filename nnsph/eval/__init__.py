@@ -17,6 +17,7 @@ from nnsph.eval.metrics import (
     position_mse,
     rest_speed,
     sph_density,
+    volume_error,
 )
 
 __all__ = [
@@ -36,4 +37,5 @@ __all__ = [
     "position_mse",
     "rest_speed",
     "sph_density",
+    "volume_error",
 ]

@@ -178,6 +178,38 @@ def density_error(traj: Trajectory, rest_density: float, h: float, mass: float |
     return err.mean(axis=1), err.max(axis=1)
 
 
+def volume_error(traj: Trajectory, mass: float | np.ndarray, cell_size: float, grid_shape: tuple[int, int]) -> np.ndarray:
+    """Per-frame mean volume compression of the fluid [F], blind to the particles' arrangement.
+
+    Compression of particle i is max(n_i - 1, 0), with n_i the cubic B-spline grid density
+    of all particles (boundary included; `nnsph.grid.bspline`, cell centres of the scene's
+    grid `grid_shape`) interpolated at x_i, in units of m / cell_size^2. The B-splines are a
+    partition of unity, so a rest lattice reads exactly 1 at any offset to the grid, and
+    particles pairing up change it less than the SPH sum: `density_error` (support 2h) also
+    measures local order. Half of a lattice's columns moved 0.4 cells: 0.090 SPH, 0.022-0.031
+    here (tests); the grid-EOS model's dam break: 0.032 SPH, 6.7e-4 here (WCSPH 7.0e-4, 6.8e-4).
+    """
+    from nnsph.grid.bspline import interp_bspline, make_scratch, splat_bspline
+
+    fluid = traj.fluid
+    m = _masses(mass, traj.n_particles)
+    q = m / m[fluid].mean() if fluid.any() else m
+    grid, scratch = np.zeros(grid_shape), make_scratch(grid_shape)
+    n = np.empty(int(fluid.sum()))
+    out = np.zeros(traj.n_frames)
+    if n.size == 0:
+        return out
+    for k in range(traj.n_frames):
+        x = np.ascontiguousarray(traj.positions[k], dtype=np.float64)
+        if not np.isfinite(x).all():
+            out[k] = np.nan
+            continue
+        splat_bspline(x, q, float(cell_size), grid, scratch, 3)
+        interp_bspline(grid, float(cell_size), np.ascontiguousarray(x[fluid]), n, 3)
+        out[k] = np.maximum(n - 1.0, 0.0).mean()
+    return out
+
+
 def kinetic_energy(traj: Trajectory, mass: float | np.ndarray) -> np.ndarray:
     """E_kin [F] = 0.5 sum_fluid m |v|^2 [mass length^2 / s^2]; `mass` scalar or [N]."""
     fluid = traj.fluid
@@ -332,6 +364,7 @@ def front_deviation(front_ref: np.ndarray, front_model: np.ndarray) -> float:
 def _run_metrics(traj: Trajectory, rest_density, h, mass, solid, cell_size, direction) -> tuple[dict, dict]:
     """(scalars, per-frame series) of one run."""
     err_mean, err_max = density_error(traj, rest_density, h, mass)
+    vol = volume_error(traj, mass, cell_size, solid.shape)
     front = front_position(traj, cell_size, direction)
     n_solid = in_solids(traj, solid, cell_size)
     n_out = escaped(traj, solid.shape, cell_size)
@@ -341,6 +374,7 @@ def _run_metrics(traj: Trajectory, rest_density, h, mass, solid, cell_size, dire
         "status": str(traj.attrs.get("status", "ok")),
         "density_error_mean": float(err_mean.mean()) if traj.n_frames else math.nan,
         "density_error_max": float(err_max.mean()) if traj.n_frames else math.nan,
+        "volume_error_mean": float(np.nanmean(vol)) if traj.n_frames and np.isfinite(vol).any() else math.nan,
         "rest_speed": rest_speed(traj),
         "peak_mean_speed": float(speed.max(initial=0.0)),
         "ejected_fraction": ejected_fraction(traj, cell_size),
@@ -352,6 +386,7 @@ def _run_metrics(traj: Trajectory, rest_density, h, mass, solid, cell_size, dire
         "times": traj.times,
         "density_error_mean": err_mean,
         "density_error_max": err_max,
+        "volume_error_mean": vol,
         "kinetic_energy": kinetic_energy(traj, mass),
         "mean_speed": speed,
         "front_position": front,
@@ -395,7 +430,8 @@ def evaluate_pair(
     "model": {...}, "chamfer": [...], "position_mse": [...]}}; scalars are floats/ints, series
     lists, non-finite values None. Per run: `density_error_mean` / `_max` are the frame averages
     of the per-frame mean / max compression, `in_solids` / `escaped` the most particles in any
-    frame, plus `rest_speed`, `ejected_fraction`, `impact_frame`, `status`, `n_frames`.
+    frame, `volume_error_mean` the frame average of `volume_error`, plus `rest_speed`,
+    `ejected_fraction`, `impact_frame`, `status`, `n_frames`.
     """
     cell_size = float(cell_size if cell_size is not None else ref.attrs.get("cell_size", h))
     solid = solid_mask_from_attrs(ref.attrs) if solid is None else np.asarray(solid, dtype=bool)
