@@ -208,6 +208,12 @@ class GridWorkspace:
             self._wts = np.empty((n, self.K * self.K))
         self.n = n
 
+    def splat_buffers(self, n: int):
+        """(corner [n, 2], weights [n, K*K], q [n], scratch) for n particles: the scatter-splat
+        buffers, for a caller that fuses the splats into its own compiled step."""
+        self._reserve(n)
+        return self._corner[:n], self._wts[:n], self._q[:n], self._scratch
+
     @property
     def scratch(self):
         """Private-grid scratch, one row per thread of the current Numba thread count."""

@@ -312,11 +312,10 @@ class NeuralPressure(GridModel):
     def _fused(self, x, rho_out, p_out, f_out) -> None:
         """The whole step in one call (`neural_pressure_fused`)."""
         ws, mlp = self.ws, self.mlp
-        ws._reserve(x.shape[0])
-        n = ws.n
+        corner, wts, q, scratch = ws.splat_buffers(x.shape[0])
         m = neural_pressure_fused(
-            x, ws.dx, ws.h, self.m, self.rho0, self.p0, self.gamma, ws.V0, ws._corner[:n], ws._wts[:n], ws._q[:n],
-            ws._scratch, numba.get_num_threads(), ws.rho_grid, ws.p_grid, self.flags, self._read, self._row_hit,
+            x, ws.dx, ws.h, self.m, self.rho0, self.p0, self.gamma, ws.V0, corner, wts, q,
+            scratch, numba.get_num_threads(), ws.rho_grid, ws.p_grid, self.flags, self._read, self._row_hit,
             self._hit, self._counts, ws.cells, ws.features, mlp.W, mlp.b, mlp.sizes, self.pred, mlp.scratch,
             self.bias, self.force_max, self._written, self._n_written, ws.f_grid, rho_out, p_out, f_out)
         self._record(m)
