@@ -379,8 +379,8 @@ def _quality_bars(metrics: dict) -> list[str]:
     return L + [""]
 
 
-def _best_test_epoch(model_dir: Path) -> tuple[int, float, float] | None:
-    """(best epoch, its held-out test cost, the last epoch's) from a per-cell model's history.csv."""
+def _best_test_epoch(model_dir: Path) -> tuple[int, float, float, int] | None:
+    """(best epoch, its held-out test cost, the last epoch's, epochs) from a per-cell model's history.csv."""
     import csv
 
     path = model_dir / "history.csv"
@@ -391,7 +391,7 @@ def _best_test_epoch(model_dir: Path) -> tuple[int, float, float] | None:
     if not costs:
         return None
     k = int(np.argmin(costs))
-    return k + 1, costs[k], costs[-1]
+    return k + 1, costs[k], costs[-1], len(costs)
 
 
 def _closing_the_gaps(out: Path, metrics: dict) -> list[str]:
@@ -407,7 +407,7 @@ def _closing_the_gaps(out: Path, metrics: dict) -> list[str]:
                      "solver, which the grid-pressure baseline of issue 7 is (`docs/ablation/grid_pressure.md`).")
     for m in MODELS:
         best = _best_test_epoch(out / "models" / m)
-        if best and best[0] < 0.9 * len(open(out / "models" / m / "history.csv").read().splitlines()):
+        if best and best[0] < 0.9 * best[3]:
             L.append(f"- {m}: the held-out one-step test cost is lowest at epoch {best[0]} ({_fmt(best[1])}), "
                      f"{_fmt(best[2])} after the last epoch. That cost does not rank rollouts, though: model 3 "
                      "stopped at its best epoch simulates worse (`docs/ablation/early_stopping.md`), so a "

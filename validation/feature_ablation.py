@@ -438,9 +438,10 @@ def linear_fit(X, Y, Xt):
                       for a in range(0, len(Xt), 65536)])
 
 
-def train_mlp(X, Y, Xt, epochs, seed, batch=512, lr=2e-3):
+def train_net(X, Y, epochs, seed, batch=512, lr=2e-3):
     """Thesis network 3 x 20 tanh (Xavier), Adam, cost C0 = |y - y^|^2 / 2 (batch mean) on the
-    given (normalised) arrays; the project's hand-written gradient (`cost_grad_`) + fused Adam."""
+    given (normalised) arrays; the project's hand-written gradient (`cost_grad_`) + fused Adam.
+    Returns the trained `nnsph.nn.model.MLP`."""
     import torch
 
     from nnsph.nn.model import MLP, cost_grad_, xavier_init_
@@ -463,6 +464,14 @@ def train_mlp(X, Y, Xt, epochs, seed, batch=512, lr=2e-3):
             with torch.no_grad():
                 cost_grad_(net, Xs[idx], Ys[idx], grads)
             opt.step()
+    return net
+
+
+def train_mlp(X, Y, Xt, epochs, seed, batch=512, lr=2e-3):
+    """`train_net` on (X, Y), then its predictions for Xt (float64)."""
+    import torch
+
+    net = train_net(X, Y, epochs, seed, batch, lr)
     with torch.no_grad():
         return net(torch.from_numpy(np.ascontiguousarray(Xt, np.float32))).numpy().astype(np.float64)
 

@@ -49,6 +49,9 @@ from nnsph.sph.solver import SPHParams
 _spec = importlib.util.spec_from_file_location("feature_ablation", Path(__file__).parent / "feature_ablation.py")
 fa = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(fa)
+_spec_mc = importlib.util.spec_from_file_location("model_comparison", Path(__file__).parent / "model_comparison.py")
+mc = importlib.util.module_from_spec(_spec_mc)
+_spec_mc.loader.exec_module(mc)
 
 # name -> (transfer, radius of the p / flag blocks, extras [(grid, radius)], normalisation)
 FEATURE_SETS = {
@@ -76,31 +79,6 @@ def local_scale(X: np.ndarray, n_p: int, p_floor: float) -> tuple[np.ndarray, np
     X = X.copy()
     X[:, :n_p] /= sc[:, None]
     return np.hstack([X, np.log(sc / p_floor)[:, None]]), sc
-
-
-def train_net(X: np.ndarray, Y: np.ndarray, epochs: int, seed: int, batch: int = 512, lr: float = 2e-3):
-    """3 x 20 tanh MLP (thesis 4.2) trained as `feature_ablation.train_mlp`; returns the network."""
-    import torch
-
-    from nnsph.nn.model import MLP, cost_grad_, xavier_init_
-
-    gen = torch.Generator().manual_seed(seed)
-    net = MLP(X.shape[1])
-    xavier_init_(net, gen)
-    params = list(net.parameters())
-    for q in params:
-        q.grad = torch.zeros_like(q)
-    grads = [q.grad for q in params]
-    opt = torch.optim.Adam(params, lr=lr, fused=True)
-    Xs, Ys = torch.from_numpy(np.ascontiguousarray(X, np.float32)), torch.from_numpy(np.ascontiguousarray(Y, np.float32))
-    for _ in range(epochs):
-        perm = torch.randperm(len(Xs), generator=gen)
-        for a in range(0, len(Xs), batch):
-            idx = perm[a:a + batch]
-            with torch.no_grad():
-                cost_grad_(net, Xs[idx], Ys[idx], grads)
-            opt.step()
-    return net
 
 
 class TrialModel:
@@ -210,7 +188,7 @@ def build(frames: int, epochs: int, max_train: int, seed: int, only=None, log=pr
         mu, sd = X.mean(0), X.std(0)
         sd[sd == 0] = 1.0
         ym, ys = Yn.mean(0), Yn.std(0)
-        net = train_net((X - mu) / sd, (Yn - ym) / ys, epochs, seed)
+        net = fa.train_net((X - mu) / sd, (Yn - ym) / ys, epochs, seed)
         del X
         models[name] = TrialModel(name, net, mu, sd, ym, ys, P, p0, p_floor)
         pred = models[name].predict(features(ga_te, grids, transfer, R, extras).astype(np.float64))
@@ -241,28 +219,10 @@ def main() -> None:
             t0 = time.perf_counter()
             rep = evaluate(scene, TrialPressure(scene, model), out / "runs" / name.replace(" ", "_").replace(",", "")
                            / sn, frames=a.eval_frames, progress=False, video=False)
-            m, w = rep["model"], rep["reference"]
-            rows.setdefault(name, {})[sn] = {
-                "status": m["status"], "compression_x_wcsph": m["density_error_mean"] / w["density_error_mean"],
-                "volume_x_wcsph": m["volume_error_mean"] / max(w["volume_error_mean"], 1e-12),
-                "rest_speed": m["rest_speed"], "wcsph_rest_speed": w["rest_speed"],
-                "front_deviation": rep["front_deviation"], "ejected_fraction": m["ejected_fraction"],
-                "wcsph_ejected_fraction": w["ejected_fraction"], "in_solids": m["in_solids"], "escaped": m["escaped"]}
-            r = rows[name][sn]
-            print(f"{name} / {sn}: {m['status'][:40]}  compression {r['compression_x_wcsph']:.3g}x  volume "
-                  f"{r['volume_x_wcsph']:.3g}x  rest speed {m['rest_speed']:.3g} (WCSPH {w['rest_speed']:.3g})  front "
-                  f"{rep['front_deviation']:.3f}  ejected {m['ejected_fraction']:.3f} (WCSPH {w['ejected_fraction']:.3f})  "
-                  f"solids {m['in_solids']} escaped {m['escaped']}  [{time.perf_counter() - t0:.0f} s]", flush=True)
+            rows.setdefault(name, {})[sn] = r = mc.versus_wcsph(rep)
+            print(mc.versus_line(f"{name} / {sn}", r, time.perf_counter() - t0), flush=True)
     write_json(out / "feature_rollout.json", {"args": vars(a), "one_step": errors, "rollouts": rows})
-    md = ["| scene | feature set | compression x WCSPH | volume x WCSPH | rest speed | front dev. | ejected | solids / escaped |",
-          "|---|---|---|---|---|---|---|---|"]
-    for sn in SCENES:
-        for name in models:
-            r = rows[name][sn]
-            md.append(f"| {sn} | {name} | {r['compression_x_wcsph']:.3g} | {r['volume_x_wcsph']:.3g} | "
-                      f"{r['rest_speed']:.3g} (WCSPH {r['wcsph_rest_speed']:.3g}) | {r['front_deviation']:.3f} | "
-                      f"{r['ejected_fraction']:.3f} (WCSPH {r['wcsph_ejected_fraction']:.3f}) | "
-                      f"{r['in_solids']} / {r['escaped']} |")
+    md = mc.versus_table(rows, SCENES, "feature set")
     one = "\n".join(f"- {k}: {v['n_features']} features, held-out one-step rel. L1 {v['rel_l1_test']:.3f} "
                     f"({v['n_train']:,} training samples)" for k, v in errors.items())
     write_text(out / "feature_rollout.md", one + "\n\n" + "\n".join(md) + "\n")

@@ -42,6 +42,9 @@ from nnsph.sph.solver import SPHParams
 _spec = importlib.util.spec_from_file_location("feature_ablation", Path(__file__).parent / "feature_ablation.py")
 fa = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(fa)
+_spec_mc = importlib.util.spec_from_file_location("model_comparison", Path(__file__).parent / "model_comparison.py")
+mc = importlib.util.module_from_spec(_spec_mc)
+_spec_mc.loader.exec_module(mc)
 
 SCENES = ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two_columns", "dam_break_wide")
 S = 100.0  # t scale inside the network: compressions are 1e-3 .. 1e-1
@@ -210,31 +213,14 @@ def main() -> None:
             model = LearnedEOSPressure(scene, eos, B_train) if name == "learned_eos" else "grid_eos"
             t0 = time.perf_counter()
             rep = evaluate(scene, model, out / "runs" / name / sn, frames=a.eval_frames, progress=False, video=False)
-            m, w = rep["model"], rep["reference"]
-            r = rows.setdefault(name, {})[sn] = {
-                "status": m["status"], "compression_x_wcsph": m["density_error_mean"] / w["density_error_mean"],
-                "volume_x_wcsph": m["volume_error_mean"] / max(w["volume_error_mean"], 1e-12),
-                "rest_speed": m["rest_speed"], "wcsph_rest_speed": w["rest_speed"],
-                "peak_mean_speed_wcsph": w["peak_mean_speed"],
-                "front_deviation": rep["front_deviation"], "ejected_fraction": m["ejected_fraction"],
-                "wcsph_ejected_fraction": w["ejected_fraction"], "in_solids": m["in_solids"], "escaped": m["escaped"]}
-            print(f"{name} / {sn}: {m['status'][:40]}  compression {r['compression_x_wcsph']:.3g}x  volume "
-                  f"{r['volume_x_wcsph']:.3g}x  rest speed {m['rest_speed']:.3g} (WCSPH {w['rest_speed']:.3g})  front "
-                  f"{rep['front_deviation']:.3f}  ejected {m['ejected_fraction']:.3f} (WCSPH {w['ejected_fraction']:.3f})  "
-                  f"solids {m['in_solids']} escaped {m['escaped']}  [{time.perf_counter() - t0:.0f} s]", flush=True)
+            rows.setdefault(name, {})[sn] = r = mc.versus_wcsph(rep)
+            print(mc.versus_line(f"{name} / {sn}", r, time.perf_counter() - t0), flush=True)
     tt = np.array([0.001, 0.003, 0.01, 0.03, 0.1])
     write_json(out / "learned_eos.json", {"args": vars(a), "one_step": errs,
                                            "g": {"t": tt.tolist(), "learned": eos.numpy(tt).tolist(),
                                                  "tait": (((1 + tt) ** gamma - 1) / (1 + tt)).tolist()},
                                            "rollouts": rows})
-    md = ["| scene | model | compression x WCSPH | volume x WCSPH | rest speed | front dev. | ejected | solids / escaped |",
-          "|---|---|---|---|---|---|---|---|"]
-    for sn in SCENES:
-        for name in rows:
-            r = rows[name][sn]
-            md.append(f"| {sn} | {name} | {r['compression_x_wcsph']:.3g} | {r['volume_x_wcsph']:.3g} | "
-                      f"{r['rest_speed']:.3g} ({r['wcsph_rest_speed']:.3g}) | {r['front_deviation']:.3f} | "
-                      f"{r['ejected_fraction']:.3f} ({r['wcsph_ejected_fraction']:.3f}) | {r['in_solids']} / {r['escaped']} |")
+    md = mc.versus_table(rows, SCENES)
     head = (f"One-step rel. L1 on held-out frames: learned {errs['learned_test']:.3f}, grid EOS (Tait) "
             f"{errs['tait_test']:.3f} (zero force 1.0); g(t) at t = {tt.tolist()}: learned "
             f"{np.round(eos.numpy(tt), 4).tolist()}, Tait {np.round(((1 + tt) ** gamma - 1) / (1 + tt), 4).tolist()}")

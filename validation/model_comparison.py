@@ -41,6 +41,41 @@ def _row(rep: dict) -> dict:
     return out
 
 
+def versus_wcsph(rep: dict) -> dict:
+    """One `evaluate` report in the trials' summary form: compression (SPH summation and volume)
+    as multiples of WCSPH's, the rollout metrics with WCSPH's beside them."""
+    m, w = rep["model"], rep["reference"]
+    return {"status": m["status"], "compression_x_wcsph": m["density_error_mean"] / w["density_error_mean"],
+            "volume_x_wcsph": m["volume_error_mean"] / max(w["volume_error_mean"], 1e-12),
+            "rest_speed": m["rest_speed"], "wcsph_rest_speed": w["rest_speed"],
+            "peak_mean_speed_wcsph": w["peak_mean_speed"], "front_deviation": rep["front_deviation"],
+            "ejected_fraction": m["ejected_fraction"], "wcsph_ejected_fraction": w["ejected_fraction"],
+            "in_solids": m["in_solids"], "escaped": m["escaped"]}
+
+
+def versus_line(label: str, r: dict, seconds: float) -> str:
+    """A progress line for one `versus_wcsph` row."""
+    return (f"{label}: {r['status'][:40]}  compression {r['compression_x_wcsph']:.3g}x  volume "
+            f"{r['volume_x_wcsph']:.3g}x  rest speed {r['rest_speed']:.3g} (WCSPH {r['wcsph_rest_speed']:.3g})  "
+            f"front {r['front_deviation']:.3f}  ejected {r['ejected_fraction']:.3f} "
+            f"(WCSPH {r['wcsph_ejected_fraction']:.3f})  solids {r['in_solids']} escaped {r['escaped']}  "
+            f"[{seconds:.0f} s]")
+
+
+def versus_table(rows: dict, scenes, column: str = "model") -> list[str]:
+    """Markdown rows of {name: {scene: versus_wcsph row}}, per scene then name."""
+    md = [f"| scene | {column} | compression x WCSPH | volume x WCSPH | rest speed | front dev. | ejected | "
+          "solids / escaped |", "|---|---|---|---|---|---|---|---|"]
+    for sn in scenes:
+        for name, per_scene in rows.items():
+            r = per_scene[sn]
+            md.append(f"| {sn} | {name} | {r['compression_x_wcsph']:.3g} | {r['volume_x_wcsph']:.3g} | "
+                      f"{r['rest_speed']:.3g} (WCSPH {r['wcsph_rest_speed']:.3g}) | {r['front_deviation']:.3f} | "
+                      f"{r['ejected_fraction']:.3f} (WCSPH {r['wcsph_ejected_fraction']:.3f}) | "
+                      f"{r['in_solids']} / {r['escaped']} |")
+    return md
+
+
 def quality_bars(rows: dict) -> dict:
     """Issue 6's bars per model on the three thesis scenes: {bar: (value, limit, passed)}."""
     bars = {}

@@ -167,7 +167,7 @@ def main() -> None:
         mu, sd = X.mean(0), X.std(0)
         sd[sd == 0] = 1.0
         ym, ys = R.mean(0), R.std(0)
-        net = frt.train_net((X - mu) / sd, (R - ym) / ys, a.epochs, a.seed)
+        net = fa.train_net((X - mu) / sd, (R - ym) / ys, a.epochs, a.seed)
         Xt = (frt.features(ga_te, grids, transfer, R_, extras) - mu) / sd
         with torch.no_grad():
             pred = net(torch.from_numpy(Xt.astype(np.float32))).numpy().astype(np.float64) * ys + ym
@@ -184,17 +184,8 @@ def main() -> None:
                 t1 = time.perf_counter()
                 rep = evaluate(scene, ResidualPressure(scene, model), Path(a.out) / "runs" / name.split(",")[0].replace(" ", "_")
                                / sn, frames=a.eval_frames, progress=False, video=False)
-                m, w = rep["model"], rep["reference"]
-                rr = row["rollouts"][sn] = {
-                    "status": m["status"], "compression_x_wcsph": m["density_error_mean"] / w["density_error_mean"],
-                    "volume_x_wcsph": m["volume_error_mean"] / max(w["volume_error_mean"], 1e-12),
-                    "rest_speed": m["rest_speed"], "wcsph_rest_speed": w["rest_speed"],
-                    "front_deviation": rep["front_deviation"], "ejected_fraction": m["ejected_fraction"],
-                    "wcsph_ejected_fraction": w["ejected_fraction"], "in_solids": m["in_solids"], "escaped": m["escaped"]}
-                print(f"  {sn}: {m['status'][:40]}  compression {rr['compression_x_wcsph']:.3g}x  volume "
-                      f"{rr['volume_x_wcsph']:.3g}x  rest speed {m['rest_speed']:.3g} (WCSPH {w['rest_speed']:.3g})  "
-                      f"front {rep['front_deviation']:.3f}  ejected {m['ejected_fraction']:.3f} "
-                      f"(WCSPH {w['ejected_fraction']:.3f})  [{time.perf_counter() - t1:.0f} s]", flush=True)
+                row["rollouts"][sn] = r = frt.mc.versus_wcsph(rep)
+                print(frt.mc.versus_line(f"  {sn}", r, time.perf_counter() - t1), flush=True)
     Path(a.out).mkdir(parents=True, exist_ok=True)
     write_json(Path(a.out) / "residual.json", {"args": vars(a), **res})
     print(f"wrote {Path(a.out) / 'residual.json'}")

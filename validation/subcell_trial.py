@@ -23,6 +23,7 @@ Prints one line per variant and writes OUT/subcell.json.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import time
 from pathlib import Path
@@ -36,6 +37,10 @@ from nnsph.neural.evaluate import evaluate
 from nnsph.neural.grid_pressure import GridEOSPressure
 from nnsph.scene.generator import random_falling_scene
 from nnsph.sph.kernel import W, dW_over_r
+
+_spec_mc = importlib.util.spec_from_file_location("model_comparison", Path(__file__).parent / "model_comparison.py")
+mc = importlib.util.module_from_spec(_spec_mc)
+_spec_mc.loader.exec_module(mc)
 
 
 @njit(parallel=True, fastmath=True, cache=True)
@@ -171,18 +176,8 @@ def main() -> None:
         model = "grid_eos" if kind == "grid_eos" else SubcellGridEOS(scene, kind, **par)
         name = "grid_eos" if kind == "grid_eos" else model.name
         rep = evaluate(scene, model, out / "runs" / name.replace(" ", "_"), progress=False, video=False)
-        m, w = rep["model"], rep["reference"]
-        row = {"variant": name, "status": m["status"],
-               "compression_x_wcsph": m["density_error_mean"] / w["density_error_mean"],
-               "volume_x_wcsph": m["volume_error_mean"] / max(w["volume_error_mean"], 1e-12),
-               "rest_speed": m["rest_speed"], "wcsph_rest_speed": w["rest_speed"],
-               "front_deviation": rep["front_deviation"], "ejected_fraction": m["ejected_fraction"],
-               "wcsph_ejected_fraction": w["ejected_fraction"], "in_solids": m["in_solids"], "escaped": m["escaped"]}
-        rows.append(row)
-        print(f"{name}: {m['status'][:48]}  compression {row['compression_x_wcsph']:.1f}x  volume "
-              f"{row['volume_x_wcsph']:.2f}x  front {row['front_deviation']:.3f}  ejected {m['ejected_fraction']:.3f} "
-              f"(WCSPH {w['ejected_fraction']:.3f})  rest speed {m['rest_speed']:.3g}  [{time.perf_counter() - t0:.0f} s]",
-              flush=True)
+        rows.append({"variant": name, **mc.versus_wcsph(rep)})
+        print(mc.versus_line(name, rows[-1], time.perf_counter() - t0), flush=True)
     write_json(out / "subcell.json", {"scene": scene.name, "seed": a.seed, "rows": rows})
 
 
