@@ -49,7 +49,7 @@ Seeds 0.. train, seeds 1000.. validate (the validation cost picks the saved epoc
                                        [--onpolicy N] [--epochs 6] [--init bundled|scratch] [--out out/rollout_trial]
 
 The runs of `docs/ablation/rollout_training.md`: `--k 25 --every 100 --lam 1 --epochs 8` (stopped
-after epoch 5), `--k 25 --every 100 --lam 1 --epochs 6 --onpolicy 600` and
+during epoch 5), `--k 25 --every 100 --lam 1 --epochs 6 --onpolicy 600` and
 `--k 100 --every 300 --lam 1 --epochs 4 --onpolicy 600`.
     python validation/model_comparison.py --model thesis_m3=bundled --model rollout=out/rollout_trial/model
 
