@@ -14,7 +14,6 @@ import torch
 
 from nnsph.eval.metrics import sph_density
 from nnsph.neural.pressure import NeuralPressure, bundled_model_path
-from nnsph.nn.model import MLP
 from nnsph.nn.modelfile import load_model
 from nnsph.sph.boundary import enforce_collisions
 from nnsph.sph.solver import SPHParams, make_simulation
@@ -29,9 +28,7 @@ def setup():
     scene = rt.training_scene(1)  # a column with a floor obstacle
     assert scene.obstacle
     lm = load_model(bundled_model_path())
-    net = MLP(lm.net.sizes[0], lm.net.sizes[1:-1], lm.net.sizes[-1]).double()
-    net.load_state_dict({k: v.double() for k, v in lm.net.state_dict().items()})
-    st = rt.TorchModelStep(scene, net, lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"])
+    st = rt.TorchModelStep(scene, rt.double_net(lm), lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"])
     (xw, vw), = rt.wcsph_windows(scene, 0.31, 3, every=300)[-1:]  # a collapsing column, t = 0.3 s
     return scene, lm, st, xw, vw
 

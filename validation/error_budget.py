@@ -25,7 +25,6 @@ quantiles of the nearest-neighbour distance, frames 100-299 every 10th.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 from pathlib import Path
@@ -42,9 +41,8 @@ from nnsph.scene.config import load_scene
 
 SCENES = ("dam_break", "resting_fluid", "falling_fluid")
 
-_spec = importlib.util.spec_from_file_location("model_comparison", Path(__file__).parent / "model_comparison.py")
-model_comparison = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(model_comparison)
+# sibling scripts: `python validation/NAME.py` puts validation/ on sys.path
+import model_comparison
 
 
 class BlendPressure:

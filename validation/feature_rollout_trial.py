@@ -31,27 +31,26 @@ Writes OUT/feature_rollout.json and OUT/feature_rollout.md.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import time
 from pathlib import Path
 
+# sibling scripts: `python validation/NAME.py` puts validation/ on sys.path
+import feature_ablation as fa
+import model_comparison as mc
 import numpy as np
 
-from nnsph.grid.bspline import make_scratch, pseudo_pressure_grid_bspline, rest_density_bspline
+from nnsph.grid.bspline import (
+    make_scratch,
+    pseudo_pressure_grid_bspline,
+    rest_density_bspline,
+)
 from nnsph.grid.features import GridWorkspace, flag_grid
 from nnsph.grid.transfer import grid_to_particles, particles_to_grid
 from nnsph.io.atomic import write_json, write_text
 from nnsph.neural.evaluate import evaluate
 from nnsph.scene.config import load_scene
 from nnsph.sph.solver import SPHParams
-
-_spec = importlib.util.spec_from_file_location("feature_ablation", Path(__file__).parent / "feature_ablation.py")
-fa = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fa)
-_spec_mc = importlib.util.spec_from_file_location("model_comparison", Path(__file__).parent / "model_comparison.py")
-mc = importlib.util.module_from_spec(_spec_mc)
-_spec_mc.loader.exec_module(mc)
 
 # name -> (transfer, radius of the p / flag blocks, extras [(grid, radius)], normalisation)
 FEATURE_SETS = {

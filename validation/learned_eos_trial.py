@@ -27,10 +27,12 @@ Writes OUT/learned_eos.json and OUT/learned_eos.md; OUT/eos.png plots g(t) again
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import time
 from pathlib import Path
 
+# sibling scripts: `python validation/NAME.py` puts validation/ on sys.path
+import feature_ablation as fa
+import model_comparison as mc
 import numpy as np
 
 from nnsph.io.atomic import save_figure, write_json, write_text
@@ -38,13 +40,6 @@ from nnsph.neural.evaluate import evaluate
 from nnsph.neural.grid_pressure import GridEOSPressure
 from nnsph.scene.config import load_scene
 from nnsph.sph.solver import SPHParams
-
-_spec = importlib.util.spec_from_file_location("feature_ablation", Path(__file__).parent / "feature_ablation.py")
-fa = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fa)
-_spec_mc = importlib.util.spec_from_file_location("model_comparison", Path(__file__).parent / "model_comparison.py")
-mc = importlib.util.module_from_spec(_spec_mc)
-_spec_mc.loader.exec_module(mc)
 
 SCENES = ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two_columns", "dam_break_wide")
 S = 100.0  # t scale inside the network: compressions are 1e-3 .. 1e-1

@@ -25,11 +25,12 @@ variance the grid-EOS cell force explains.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import time
 from pathlib import Path
 
+# sibling scripts: `python validation/NAME.py` puts validation/ on sys.path
+import feature_rollout_trial as frt
 import numpy as np
 
 from nnsph.grid.features import GridWorkspace
@@ -39,10 +40,6 @@ from nnsph.neural.grid_pressure import GridEOSPressure, eos_on_grid
 from nnsph.scene.config import load_scene
 from nnsph.sph.solver import SPHParams
 
-_here = Path(__file__).parent
-_spec = importlib.util.spec_from_file_location("feature_rollout_trial", _here / "feature_rollout_trial.py")
-frt = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(frt)
 fa = frt.fa
 
 SETS = {"thesis 3x3, std": ("thesis", 1, []), "b3wp 5x5 + rho + wsum": ("b3wp", 2, [("rho", 2), ("wsum", 1)])}

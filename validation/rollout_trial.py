@@ -67,12 +67,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nnsph.grid.transfer import window_size
 from nnsph.io.atomic import write_json
 from nnsph.neural.pressure import NeuralPressure, bundled_model_path
 from nnsph.nn.model import MLP
 from nnsph.nn.modelfile import load_model, save_model
 from nnsph.scene.config import load_scene, scene_from_dict
 from nnsph.scene.generator import random_falling_scene
+from nnsph.sph.boundary import enforce_collisions
 from nnsph.sph.kernel import SUPPORT
 from nnsph.sph.solver import SimulationError, SPHParams, make_simulation
 
@@ -150,6 +152,20 @@ def onpolicy_window(scene, model, x0: np.ndarray, v0: np.ndarray, L: int, k: int
 
 
 # ----------------------------------------------------------------------------- differentiable step
+def double_net(lm) -> MLP:
+    """A float64 copy of a `LoadedModel`'s network (the trial trains in float64)."""
+    net = MLP(lm.net.sizes[0], lm.net.sizes[1:-1], lm.net.sizes[-1]).double()
+    net.load_state_dict({k: v.double() for k, v in lm.net.state_dict().items()})
+    return net
+
+
+def float_net(net: MLP, state: dict | None = None) -> MLP:
+    """A float32 copy of `net` (or of `net` with weights `state`), as model files store it."""
+    out = MLP(net.sizes[0], net.sizes[1:-1], net.sizes[-1])
+    out.load_state_dict({k: v.float() for k, v in (state or net.state_dict()).items()})
+    return out
+
+
 def W_t(r: torch.Tensor, h: float) -> torch.Tensor:
     """Cubic spline W(r, h) (`nnsph.sph.kernel.W_branchless`)."""
     q = r / h
@@ -180,8 +196,8 @@ class TorchModelStep:
         self.flag_feats = self._stencil(flags)  # [nx * ny, 9]
         self.g = torch.tensor(P.gravity, dtype=torch.float64)
         self.xb = torch.as_tensor(make_simulation(scene).xb, dtype=torch.float64)
-        a = torch.arange(4, dtype=torch.float64)
-        self._a = a
+        self.K = window_size(self.h, self.dx)  # cells per axis of a particle's splat window
+        self._a = torch.arange(self.K, dtype=torch.float64)
 
     def _stencil(self, g: torch.Tensor) -> torch.Tensor:
         """[nx * ny, 9] 3x3 neighbourhoods (zero outside), k = 3 (di + 1) + (dj + 1)."""
@@ -190,18 +206,20 @@ class TorchModelStep:
                             for di in (-1, 0, 1) for dj in (-1, 0, 1)], dim=1)
 
     def _splat_idx(self, x: torch.Tensor):
-        """Flat cell index [n, 16] and kernel weight [n, 16] of each particle's 4 x 4 window."""
+        """Flat cell index [n, K^2] and kernel weight [n, K^2] of each particle's K x K window
+        (`nnsph.grid.transfer.splat_weights`)."""
         s = SUPPORT * self.h / self.dx
         i0 = torch.floor(x[:, 0].detach() / self.dx - 0.5 - s) + 1
         j0 = torch.floor(x[:, 1].detach() / self.dx - 0.5 - s) + 1
-        ci = (i0[:, None] + self._a[None, :])[:, :, None].expand(-1, 4, 4)
-        cj = (j0[:, None] + self._a[None, :])[:, None, :].expand(-1, 4, 4)
+        K = self.K
+        ci = (i0[:, None] + self._a[None, :])[:, :, None].expand(-1, K, K)
+        cj = (j0[:, None] + self._a[None, :])[:, None, :].expand(-1, K, K)
         rx = (ci + 0.5) * self.dx - x[:, 0, None, None]
         ry = (cj + 0.5) * self.dx - x[:, 1, None, None]
         w = W_t(torch.sqrt(rx * rx + ry * ry + 1e-30), self.h)
         inside = (ci >= 0) & (ci < self.nx) & (cj >= 0) & (cj < self.ny)
-        w = torch.where(inside, w, torch.zeros_like(w)).reshape(len(x), 16)
-        idx = (ci.clamp(0, self.nx - 1) * self.ny + cj.clamp(0, self.ny - 1)).long().reshape(len(x), 16)
+        w = torch.where(inside, w, torch.zeros_like(w)).reshape(len(x), K * K)
+        idx = (ci.clamp(0, self.nx - 1) * self.ny + cj.clamp(0, self.ny - 1)).long().reshape(len(x), K * K)
         return idx, w
 
     def _splat(self, idx, w, q):
@@ -276,25 +294,11 @@ class TorchModelStep:
         return torch.clamp(rho / P.rho0 - 1.0, min=0.0).mean()
 
     def collision_mask(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """[n, 2] 0/1 factors of `nnsph.sph.boundary.enforce_collisions` for velocity v at x."""
-        dt, inv = self.P.dt, 1.0 / self.dx
-
-        def solid_at(px, py):
-            i, j = np.floor(px * inv).astype(np.int64), np.floor(py * inv).astype(np.int64)
-            out = (i < 0) | (j < 0) | (i >= self.nx) | (j >= self.ny)
-            ok = ~out
-            out[ok] = self.solid[i[ok], j[ok]]
-            return out
-
-        vx, vy = v[:, 0].copy(), v[:, 1].copy()
-        mx, my = np.ones(len(x)), np.ones(len(x))
-        hx = solid_at(x[:, 0] + vx * dt, x[:, 1])
-        mx[hx], vx[hx] = 0.0, 0.0
-        hy = solid_at(x[:, 0], x[:, 1] + vy * dt)
-        my[hy], vy[hy] = 0.0, 0.0
-        both = solid_at(x[:, 0] + vx * dt, x[:, 1] + vy * dt)
-        mx[both], my[both] = 0.0, 0.0
-        return np.stack([mx, my], 1)
+        """[n, 2] 0/1 factors that `nnsph.sph.boundary.enforce_collisions` applies to velocity v at x
+        (1 where it leaves a component unchanged: v * mask is its result)."""
+        v_out = v.copy()
+        enforce_collisions(x, v_out, self.P.dt, self.solid, 1.0 / self.dx, np.zeros(len(x), np.int8))
+        return (v_out == v).astype(np.float64)
 
     def rollout_cost(self, xw: np.ndarray, vw: np.ndarray, lam: float) -> tuple[torch.Tensor, float, float]:
         """Cost of one window (module doc): (C, velocity term, compression term)."""
@@ -331,9 +335,7 @@ def agreement(scene, model_path, x: np.ndarray) -> float:
     sim = make_simulation(scene, ref, x0=x, v0=np.zeros_like(x))
     sim.prepare()
     f_pkg = sim.unsorted(sim.f_p, np.empty_like(sim.f_p))
-    net = MLP(lm.net.sizes[0], lm.net.sizes[1:-1], lm.net.sizes[-1]).double()
-    net.load_state_dict({k: v.double() for k, v in lm.net.state_dict().items()})
-    st = TorchModelStep(scene, net, lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"])
+    st = TorchModelStep(scene, double_net(lm), lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"])
     with torch.no_grad():
         f_t, _ = st.pressure_force(torch.as_tensor(x))
     return float(np.abs(f_t.numpy() - f_pkg).max() / max(np.abs(f_pkg).max(), 1e-30))
@@ -362,9 +364,9 @@ def main() -> None:
     torch.manual_seed(a.seed)
     out = Path(a.out)
     lm = load_model(bundled_model_path())
-    net = MLP(lm.net.sizes[0], lm.net.sizes[1:-1], lm.net.sizes[-1]).double()
-    if a.init == "bundled":
-        net.load_state_dict({k: v.double() for k, v in lm.net.state_dict().items()})
+    net = double_net(lm)
+    if a.init == "scratch":
+        net = MLP(net.sizes[0], net.sizes[1:-1], net.sizes[-1]).double()
     div, fmax, p0 = lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"]
 
     t0 = time.perf_counter()
@@ -389,9 +391,7 @@ def main() -> None:
         if not a.onpolicy:
             return
         cur = out / "current"
-        keep = MLP(net.sizes[0], net.sizes[1:-1], net.sizes[-1])
-        keep.load_state_dict({k: v.float() for k, v in net.state_dict().items()})
-        save_model(cur, keep, {k: v for k, v in lm.meta.items() if k not in ("architecture",)})
+        save_model(cur, float_net(net), {k: v for k, v in lm.meta.items() if k not in ("architecture",)})
         model = load_model(cur)
         r = np.random.default_rng(seed)
         rows, moved, failed = [], 0, 0
@@ -414,15 +414,13 @@ def main() -> None:
         return tuple(tot / n_va)
 
     def save(best, hist) -> None:
-        keep = MLP(net.sizes[0], net.sizes[1:-1], net.sizes[-1])
-        keep.load_state_dict({k: v.float() for k, v in best[1].items()})
         meta = {k: v for k, v in lm.meta.items() if k not in ("architecture", "training")}
         meta["training"] = {"kind": "rollout", "k": a.k, "lam": a.lam, "onpolicy": a.onpolicy, "epochs": len(hist) - 1, "best_epoch": best[2],
                             "init": a.init, "scenes": a.scenes, "seconds": a.seconds, "every": a.every, "lr": a.lr,
                             "batch": a.batch, "windows_train": n_tr, "windows_val": n_va,
                             "command": "python validation/rollout_trial.py " + " ".join(
                                 f"--{k.replace('_', '-')} {v}" for k, v in vars(a).items())}
-        save_model(out / "model", keep, meta)
+        save_model(out / "model", float_net(net, best[1]), meta)
         write_json(out / "history.json", {"args": vars(a), "agreement": agree, "history": hist})
 
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)

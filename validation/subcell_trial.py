@@ -23,11 +23,12 @@ Prints one line per variant and writes OUT/subcell.json.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import time
 from pathlib import Path
 
+# sibling scripts: `python validation/NAME.py` puts validation/ on sys.path
+import model_comparison as mc
 import numpy as np
 from numba import njit, prange
 
@@ -37,10 +38,6 @@ from nnsph.neural.evaluate import evaluate
 from nnsph.neural.grid_pressure import GridEOSPressure
 from nnsph.scene.generator import random_falling_scene
 from nnsph.sph.kernel import W, dW_over_r
-
-_spec_mc = importlib.util.spec_from_file_location("model_comparison", Path(__file__).parent / "model_comparison.py")
-mc = importlib.util.module_from_spec(_spec_mc)
-_spec_mc.loader.exec_module(mc)
 
 
 @njit(parallel=True, fastmath=True, cache=True)
