@@ -93,3 +93,64 @@ def test_rollout_gradient_matches_finite_difference(setup):
     st.net.zero_grad()
     assert abs(g) > 0
     assert g == pytest.approx((cp - cm) / (2 * eps), rel=1e-4)
+
+
+def test_grid_eos_base_matches_the_package(setup):
+    """--base grid_eos: the torch grid-EOS force and density equal `GridEOSPressure`'s, and the
+    torch composite equals the package's `GridEOSResidual` (grid EOS + network), which a model
+    file with "base": "grid_eos" gets from `neural_pressure_model`."""
+    from nnsph.neural.grid_pressure import GridEOSPressure, GridEOSResidual
+
+    scene, lm, _, xw, vw = setup
+    st = rt.TorchModelStep(scene, rt.double_net(lm), lm.input_divisors.numpy(), lm.force_max,
+                           lm.meta["feature_spec"]["p0"], base="grid_eos")
+    sim = make_simulation(scene, GridEOSPressure(scene), x0=xw[0], v0=vw[0])
+    sim.prepare()
+    f_geos = sim.unsorted(sim.f_p, np.empty_like(sim.f_p))
+    x = torch.as_tensor(xw[0])
+    with torch.no_grad():
+        f_t, rho_t = st.grid_eos_force(x)
+        f_sum, rho_sum = st.pressure_force(x)
+        f_net, _ = st.network_force(x)
+    assert np.abs(f_geos).max() > 0
+    assert np.allclose(f_t.numpy(), f_geos, rtol=1e-9, atol=1e-9 * np.abs(f_geos).max())
+    assert np.allclose(rho_t.numpy(), sim.unsorted(sim.rho, np.empty(sim.n_fluid)), rtol=1e-12)
+    assert np.array_equal(rho_sum.numpy(), rho_t.numpy())  # the viscosity reads the grid EOS's density
+    assert np.abs(f_net.numpy()).max() > 0.01 * np.abs(f_geos).max()  # both parts count here
+    sim2 = make_simulation(scene, GridEOSResidual(scene, lm), x0=xw[0], v0=vw[0])
+    sim2.prepare()
+    f_pkg = sim2.unsorted(sim2.f_p, np.empty_like(sim2.f_p))
+    assert np.abs(f_sum.numpy() - f_pkg).max() <= 1e-4 * np.abs(f_pkg).max()
+
+
+def test_base_in_the_model_file_selects_the_composite(setup, tmp_path):
+    from nnsph.neural.grid_pressure import GridEOSResidual
+    from nnsph.neural.pressure import neural_pressure_model
+    from nnsph.nn.modelfile import save_model
+
+    scene, lm, _, _, _ = setup
+    meta = {k: v for k, v in lm.meta.items() if k != "architecture"}
+    save_model(tmp_path / "plain", lm.net, meta)
+    save_model(tmp_path / "residual", lm.net, {**meta, "base": "grid_eos"})
+    assert isinstance(neural_pressure_model(scene, tmp_path / "plain"), NeuralPressure)
+    assert isinstance(neural_pressure_model(scene, tmp_path / "residual"), GridEOSResidual)
+
+
+def test_coarse_velocity_term_ignores_order_within_a_block(setup):
+    """--coarse B compares block momenta: swapping two reference velocities inside one block leaves
+    it unchanged, while the particle-by-particle term sees the swap."""
+    _, _, st, xw, vw = setup
+    x = torch.as_tensor(xw[1])
+    blk = (x[:, 0] // 4).long() * 100 + (x[:, 1] // 4).long()
+    same = torch.nonzero(blk == blk[0]).reshape(-1)
+    i, j = int(same[0]), int(same[1])
+    v = torch.as_tensor(vw[1])
+    v2 = v.clone()
+    v2[[i, j]] = v[[j, i]]
+    assert not torch.equal(v[i], v[j])
+    assert torch.allclose(st.block_sums(x, v, 4), st.block_sums(x, v2, 4), rtol=0, atol=1e-9)
+    assert torch.allclose(st.block_sums(x, v, 4).sum(0), v.sum(0))  # every particle counted once
+    with torch.no_grad():
+        c1 = st.rollout_cost(xw, vw, 0.0, coarse=4)[1]
+        c0 = st.rollout_cost(xw, vw, 0.0)[1]
+    assert c1 > 0 and c0 > 0

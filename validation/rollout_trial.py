@@ -37,6 +37,20 @@ unchanged (its pressure force without neighbours; the viscosity stays WCSPH's, a
 model run). `tests/test_rollout_trial.py` checks each part against the package and the
 gradient against a finite difference.
 
+Options of the cost and the model (session 6):
+
+- `--coarse B`: the velocity term on momenta summed over B x B-cell blocks, each run's own
+  particles in a block, sum_b |sum_{i in b} v_k,i - sum_{i in b} v^ref_k,i|^2 / n (its scale
+  likewise), so a long window does not chase chaotic per-particle paths;
+- `--lam-e L`: adds L sum_k max(mean_i |v_k,i|^2 - mean_i |v^ref_k,i|^2, 0) to the velocity term
+  (times sum_b n_b^2 / n with `--coarse`, the block term's units): kinetic energy beyond WCSPH's,
+  the agitation the K = 100 run showed;
+- `--base grid_eos`: the network's force is added to the grid EOS's (`GridEOSResidual`, the
+  network-free baseline of `docs/ablation/grid_pressure.md`); the step's viscosity then reads
+  the grid EOS's density, and the saved model file carries "base": "grid_eos", so
+  `nnsph simulate/evaluate --model` run the sum. `--zero-last` starts the network's last layer
+  at zero: with `--base grid_eos` training starts exactly at the grid EOS.
+
 Data: seeded scenes of three kinds, none of them a judged scene: pools 8-26 cells deep,
 columns of random size on a random side (half with a floor obstacle in their path),
 and `random_falling_scene`. WCSPH runs of `--seconds` each; a window starts every `--every` steps.
@@ -46,11 +60,14 @@ reference (`onpolicy_window`, DAgger-style).
 Seeds 0.. train, seeds 1000.. validate (the validation cost picks the saved epoch).
 
     python validation/rollout_trial.py [--scenes 12] [--seconds 3] [--k 20] [--every 100] [--lam 1.0]
-                                       [--onpolicy N] [--epochs 6] [--init bundled|scratch] [--out out/rollout_trial]
+                                       [--coarse B] [--lam-e L] [--base none|grid_eos] [--zero-last]
+                                       [--onpolicy N] [--epochs 6] [--init bundled|scratch|DIR] [--out out/rollout_trial]
 
 The runs of `docs/ablation/rollout_training.md`: `--k 25 --every 100 --lam 1 --epochs 8` (stopped
-during epoch 5), `--k 25 --every 100 --lam 1 --epochs 6 --onpolicy 600` and
-`--k 100 --every 300 --lam 1 --epochs 4 --onpolicy 600`.
+during epoch 5), `--k 25 --every 100 --lam 1 --epochs 6 --onpolicy 600`,
+`--k 100 --every 300 --lam 1 --epochs 4 --onpolicy 600`, then
+`--k 300 --every 600 --coarse 4 --lam-e 1 --onpolicy 600 --init out/rollout_k100/model` and
+`--base grid_eos --zero-last --k 100 --every 300 --lam-e 1 --onpolicy 600`.
     python validation/model_comparison.py --model thesis_m3=bundled --model rollout=out/rollout_trial/model
 
 Writes OUT/model/model.pt (the `nnsph` model format: `nnsph simulate/evaluate --model` run it;
@@ -69,7 +86,8 @@ import torch
 
 from nnsph.grid.transfer import window_size
 from nnsph.io.atomic import write_json
-from nnsph.neural.pressure import NeuralPressure, bundled_model_path
+from nnsph.neural.grid_pressure import GridEOSPressure, GridEOSResidual
+from nnsph.neural.pressure import GRID_EOS, NeuralPressure, bundled_model_path
 from nnsph.nn.model import MLP
 from nnsph.nn.modelfile import load_model, save_model
 from nnsph.scene.config import load_scene, scene_from_dict
@@ -130,13 +148,19 @@ def wcsph_windows(scene, seconds: float, k: int, every: int = 50):
     return wins
 
 
+def package_model(scene, lm):
+    """The package's pressure model of a `LoadedModel`: `NeuralPressure`, or `GridEOSResidual` when
+    the model file's meta has "base": "grid_eos" (what `nnsph simulate --model` runs)."""
+    return GridEOSResidual(scene, lm) if lm.meta.get("base") == GRID_EOS else NeuralPressure(scene, lm)
+
+
 def onpolicy_window(scene, model, x0: np.ndarray, v0: np.ndarray, L: int, k: int):
     """The window's start moved onto the model's own path: `model` (a `LoadedModel`) runs L steps
-    from (x0, v0) in the package's `NeuralPressure`, then WCSPH continues k steps from that state
+    from (x0, v0) in the package (`package_model`), then WCSPH continues k steps from that state
     (the expert's answer there, as in DAgger). Returns (x [k+1, n, 2], v [k+1, n, 2]), or None
     when either run stops on a check (NaN, CFL, escaped)."""
     try:
-        sim = make_simulation(scene, NeuralPressure(scene, model), x0=x0, v0=v0)
+        sim = make_simulation(scene, package_model(scene, model), x0=x0, v0=v0)
         for _ in range(L):
             sim.step()
         x1, v1 = sim.unsorted(sim.x, np.empty_like(x0)), sim.unsorted(sim.v, np.empty_like(v0))
@@ -184,8 +208,8 @@ def dW_over_r_t(r: torch.Tensor, h: float) -> torch.Tensor:
 class TorchModelStep:
     """The model simulation's step for one scene, differentiable in the network's weights."""
 
-    def __init__(self, scene, net: MLP, divisors: np.ndarray, force_max: float, p0: float):
-        self.scene, self.net = scene, net
+    def __init__(self, scene, net: MLP, divisors: np.ndarray, force_max: float, p0: float, base: str | None = None):
+        self.scene, self.net, self.base = scene, net, base
         self.P = P = SPHParams.from_scene(scene)
         self.nx, self.ny = scene.shape
         self.dx, self.h = scene.dx, scene.h
@@ -198,6 +222,12 @@ class TorchModelStep:
         self.xb = torch.as_tensor(make_simulation(scene).xb, dtype=torch.float64)
         self.K = window_size(self.h, self.dx)  # cells per axis of a particle's splat window
         self._a = torch.arange(self.K, dtype=torch.float64)
+        if base == GRID_EOS:  # the grid EOS's constants and its static boundary density
+            geos = GridEOSPressure(scene)
+            self.rho_rest, self.rho_scale = geos.rho_rest, geos.rho_scale
+            self.rho_b = torch.as_tensor(geos._boundary(make_simulation(scene).xb), dtype=torch.float64).reshape(-1)
+        elif base is not None:
+            raise ValueError(f"base must be None or {GRID_EOS!r}, got {base!r}")
 
     def _stencil(self, g: torch.Tensor) -> torch.Tensor:
         """[nx * ny, 9] 3x3 neighbourhoods (zero outside), k = 3 (di + 1) + (dj + 1)."""
@@ -238,8 +268,54 @@ class TorchModelStep:
         wts = torch.stack([(1 - fx) * (1 - fy), (1 - fx) * fy, fx * (1 - fy), fx * fy], 1)
         return idx, wts
 
+    def _bspline(self, x: torch.Tensor):
+        """Flat node index [n, 16], cubic B-spline weight w_c(x) [n, 16] and its gradient [n, 16, 2]
+        [1 / length] of each particle's 4 x 4 nodes (`nnsph.grid.bspline`; nodes off the grid: 0)."""
+        a = torch.arange(4, dtype=torch.float64)
+
+        def axis(u):
+            base = torch.floor(u.detach()) - 1.0
+            node = base[:, None] + a[None, :]
+            d = u[:, None] - node  # signed distance in nodes
+            ad = d.abs()
+            N = torch.where(ad < 1.0, 0.5 * ad ** 3 - ad ** 2 + 2.0 / 3.0, torch.clamp(2.0 - ad, min=0.0) ** 3 / 6.0)
+            dN = torch.where(ad < 1.0, 1.5 * d * ad - 2.0 * d, -0.5 * torch.clamp(2.0 - ad, min=0.0) ** 2 * torch.sign(d))
+            return node, N, dN
+
+        ni, Nx, dNx = axis(x[:, 0] / self.dx - 0.5)
+        nj, Ny, dNy = axis(x[:, 1] / self.dx - 0.5)
+        inside = (((ni >= 0) & (ni < self.nx))[:, :, None] & ((nj >= 0) & (nj < self.ny))[:, None, :]).to(torch.float64)
+        w = (Nx[:, :, None] * Ny[:, None, :] * inside).reshape(len(x), 16)
+        gx = (dNx[:, :, None] * Ny[:, None, :] * inside).reshape(len(x), 16) / self.dx
+        gy = (Nx[:, :, None] * dNy[:, None, :] * inside).reshape(len(x), 16) / self.dx
+        idx = (ni.clamp(0, self.nx - 1)[:, :, None] * self.ny + nj.clamp(0, self.ny - 1)[:, None, :]).long()
+        return idx.reshape(len(x), 16), w, torch.stack([gx, gy], 2)
+
+    def grid_eos_force(self, x: torch.Tensor):
+        """`nnsph.neural.grid_pressure.GridEOSPressure`: (f [n, 2] = -m sum_c phi_c grad w_c(x),
+        rho [n] the interpolated grid density in rho0 units) at fluid positions x [n, 2]."""
+        P = self.P
+        idx, w, gw = self._bspline(x)
+        rho = torch.zeros(self.nx * self.ny, dtype=torch.float64).index_add(
+            0, idx.reshape(-1), (w * (P.m / self.dx ** 2)).reshape(-1)) + self.rho_b
+        p = torch.clamp(P.B * ((rho / self.rho_rest) ** P.gamma - 1.0), min=0.0)
+        phi = torch.where(p > 0, p / (rho * self.rho_scale), torch.zeros_like(p))
+        f = -P.m * (phi[idx][:, :, None] * gw).sum(1)
+        return f, (rho[idx] * w).sum(1) * self.rho_scale
+
     def pressure_force(self, x: torch.Tensor):
-        """(f [n, 2] pressure force, rho [n] bilinear grid density) at fluid positions x [n, 2]."""
+        """(f [n, 2] pressure force, rho [n] the density the step's viscosity reads) at fluid
+        positions x [n, 2]: the network's force and its bilinear grid density, or with base
+        "grid_eos" the grid EOS's force plus the network's and the grid EOS's density
+        (`GridEOSPlusNet`)."""
+        f, rho = self.network_force(x)
+        if self.base == GRID_EOS:
+            f_b, rho = self.grid_eos_force(x)
+            f = f + f_b
+        return f, rho
+
+    def network_force(self, x: torch.Tensor):
+        """(f [n, 2] the network's pressure force, rho [n] bilinear grid density) at fluid positions x [n, 2]."""
         P = self.P
         idx, w = self._splat_idx(x)
         rho_grid = self._splat(idx, w, torch.full((len(x),), P.m, dtype=torch.float64))
@@ -300,42 +376,70 @@ class TorchModelStep:
         enforce_collisions(x, v_out, self.P.dt, self.solid, 1.0 / self.dx, np.zeros(len(x), np.int8))
         return (v_out == v).astype(np.float64)
 
-    def rollout_cost(self, xw: np.ndarray, vw: np.ndarray, lam: float) -> tuple[torch.Tensor, float, float]:
-        """Cost of one window (module doc): (C, velocity term, compression term)."""
+    def block_sums(self, x: torch.Tensor, q: torch.Tensor, B: int) -> torch.Tensor:
+        """[nblocks, 2] sums of q [n, 2] over B x B-cell blocks of the domain, by the (detached)
+        block each x [n, 2] lies in."""
+        nbx, nby = -(-self.nx // B), -(-self.ny // B)
+        bi = torch.clamp((x[:, 0].detach() / (B * self.dx)).long(), 0, nbx - 1)
+        bj = torch.clamp((x[:, 1].detach() / (B * self.dx)).long(), 0, nby - 1)
+        return torch.zeros(nbx * nby, 2, dtype=torch.float64).index_add(0, bi * nby + bj, q)
+
+    def rollout_cost(self, xw: np.ndarray, vw: np.ndarray, lam: float, coarse: int = 0,
+                     lam_e: float = 0.0) -> tuple[torch.Tensor, float, float]:
+        """Cost of one window (module doc): (C, velocity term, compression term); with `coarse` B > 0
+        the velocity term compares momenta summed over B x B-cell blocks (each run's own particles
+        in a block) instead of particle by particle, and `lam_e` adds the kinetic-energy excess
+        lam_e sum_k max(mean_i |v_k,i|^2 - mean_i |v^ref_k,i|^2, 0) in the velocity term's scale."""
         P = self.P
         x = torch.as_tensor(xw[0])
         v = torch.as_tensor(vw[0])
         pairs = self.pairs(x)
         gv = torch.as_tensor(P.gravity, dtype=torch.float64)
         K = len(xw) - 1
+        n = len(x)
         # scale: squared velocity change of the reference not explained by gravity alone, plus
         # gravity's own k dt g as a floor (a zero-pressure model scores about 1/2 in a pool)
-        ref_v = torch.as_tensor(vw)
+        ref_x, ref_v = torch.as_tensor(xw), torch.as_tensor(vw)
         free = ref_v[0][None] + gv * P.dt * torch.arange(K + 1, dtype=torch.float64)[:, None, None]
         gk2 = (float(np.hypot(*P.gravity)) * P.dt * torch.arange(1, K + 1, dtype=torch.float64)) ** 2
-        scale = float((((ref_v[1:] - free[1:]) ** 2).sum(2).mean(1) + gk2).sum())
-        cv, cc = 0.0, 0.0
+        ones = torch.ones(n, 2, dtype=torch.float64)
+        if coarse:
+            scale = sum(float((self.block_sums(ref_x[k], ref_v[k] - free[k], coarse) ** 2).sum()) / n
+                        + float(gk2[k - 1]) * float((self.block_sums(ref_x[k], ones, coarse)[:, 0] ** 2).sum()) / n
+                        for k in range(1, K + 1))
+        else:
+            scale = float((((ref_v[1:] - free[1:]) ** 2).sum(2).mean(1) + gk2).sum())
+        cv, cc, ce = 0.0, 0.0, 0.0
         for k in range(1, K + 1):
             f, rho = self.pressure_force(x)
             v = v + P.dt * (f / P.m + self.viscosity(x, v, rho.detach(), pairs) + self.g)
             v = v * torch.as_tensor(self.collision_mask(x.detach().numpy(), v.detach().numpy()))
             x = x + P.dt * v
-            cv = cv + ((v - ref_v[k]) ** 2).sum(1).mean()
+            if coarse:
+                d = self.block_sums(x, v, coarse) - self.block_sums(ref_x[k], ref_v[k], coarse)
+                cv = cv + (d * d).sum() / n
+            else:
+                cv = cv + ((v - ref_v[k]) ** 2).sum(1).mean()
+            if lam_e:  # in the velocity term's units: x sum_b n_b^2 / n (coherent block motion) when coarse
+                w_e = float((self.block_sums(ref_x[k], ones, coarse)[:, 0] ** 2).sum()) / n if coarse else 1.0
+                ce = ce + w_e * torch.clamp((v * v).sum(1).mean() - float((ref_v[k] ** 2).sum(1).mean()), min=0.0)
             if lam:
                 cc = cc + self.sph_compression(x, pairs) / E_S
-        cv, cc = cv / scale, cc / K
+        cv, cc = (cv + lam_e * ce) / scale, cc / K
         c = cv + lam * cc
         return c, float(cv.detach()), float(cc.detach()) if lam else 0.0
 
 
-def agreement(scene, model_path, x: np.ndarray) -> float:
-    """Max |f_torch - f_package| / max |f_package| of the pressure force at state x [n, 2]."""
+def agreement(scene, model_path, x: np.ndarray, base: str | None = None) -> float:
+    """Max |f_torch - f_package| / max |f_package| of the pressure force at state x [n, 2]
+    (with `base` "grid_eos": the grid EOS plus the network, `GridEOSResidual`)."""
     lm = load_model(model_path)
-    ref = NeuralPressure(scene, lm)
+    ref = GridEOSResidual(scene, lm) if base == GRID_EOS else NeuralPressure(scene, lm)
     sim = make_simulation(scene, ref, x0=x, v0=np.zeros_like(x))
     sim.prepare()
     f_pkg = sim.unsorted(sim.f_p, np.empty_like(sim.f_p))
-    st = TorchModelStep(scene, double_net(lm), lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"])
+    st = TorchModelStep(scene, double_net(lm), lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"],
+                        base)
     with torch.no_grad():
         f_t, _ = st.pressure_force(torch.as_tensor(x))
     return float(np.abs(f_t.numpy() - f_pkg).max() / max(np.abs(f_pkg).max(), 1e-30))
@@ -355,7 +459,14 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=4, help="windows per optimiser step")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--clip", type=float, default=10.0, help="gradient-norm clip (a guard against blow-ups)")
-    ap.add_argument("--init", default="bundled", choices=["bundled", "scratch"])
+    ap.add_argument("--coarse", type=int, default=0,
+                    help="velocity term on momenta summed over B x B-cell blocks (0: particle by particle)")
+    ap.add_argument("--lam-e", type=float, default=0.0, help="weight of the kinetic-energy-excess term")
+    ap.add_argument("--init", default="bundled", help="bundled, scratch, or a model folder to start from")
+    ap.add_argument("--base", default="none", choices=["none", GRID_EOS],
+                    help="grid_eos: train the network as a force on top of the grid EOS (GridEOSResidual)")
+    ap.add_argument("--zero-last", action="store_true",
+                    help="start with the network's last layer zero (with --base grid_eos: start at the grid EOS)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default="out/rollout_trial")
@@ -364,9 +475,17 @@ def main() -> None:
     torch.manual_seed(a.seed)
     out = Path(a.out)
     lm = load_model(bundled_model_path())
-    net = double_net(lm)
+    net = double_net(lm if a.init in ("bundled", "scratch") else load_model(a.init))
     if a.init == "scratch":
         net = MLP(net.sizes[0], net.sizes[1:-1], net.sizes[-1]).double()
+    if a.zero_last:
+        with torch.no_grad():
+            net.linears[-1].weight.zero_()
+            net.linears[-1].bias.zero_()
+    base = None if a.base == "none" else a.base
+    meta0 = {k: v for k, v in lm.meta.items() if k not in ("architecture", "training", "base")}
+    if base:
+        meta0["base"] = base
     div, fmax, p0 = lm.input_divisors.numpy(), lm.force_max, lm.meta["feature_spec"]["p0"]
 
     t0 = time.perf_counter()
@@ -376,26 +495,26 @@ def main() -> None:
         for s in ss:
             sc = training_scene(s)
             assert sc.name not in JUDGED
-            st = TorchModelStep(sc, net, div, fmax, p0)
+            st = TorchModelStep(sc, net, div, fmax, p0, base)
             data[part] += [(st, xw, vw) for xw, vw in wcsph_windows(sc, a.seconds, a.k, a.every)]
     n_tr, n_va = len(data["train"]), len(data["val"])
     st0, xw0, _ = data["train"][len(data["train"]) // 2]
-    agree = agreement(st0.scene, bundled_model_path(), xw0[0])
+    agree = agreement(st0.scene, bundled_model_path(), xw0[0], base)
     print(f"data: {n_tr} training / {n_va} validation windows of {a.k} steps ({time.perf_counter() - t0:.0f} s); "
           f"torch step vs NeuralPressure: max rel. force difference {agree:.2e}", flush=True)
 
-    base = {part: list(rows) for part, rows in data.items()}  # the WCSPH-state windows
+    wcsph_rows = {part: list(rows) for part, rows in data.items()}  # the WCSPH-state windows
 
     def refresh(part: str, seed: int) -> None:
         """--onpolicy: move half of `part`'s windows onto the current model's path (`onpolicy_window`)."""
         if not a.onpolicy:
             return
         cur = out / "current"
-        save_model(cur, float_net(net), {k: v for k, v in lm.meta.items() if k not in ("architecture",)})
+        save_model(cur, float_net(net), meta0)
         model = load_model(cur)
         r = np.random.default_rng(seed)
         rows, moved, failed = [], 0, 0
-        for st, xw, vw in base[part]:
+        for st, xw, vw in wcsph_rows[part]:
             L = int(r.integers(1, a.onpolicy + 1)) if r.random() < 0.5 else 0
             w = onpolicy_window(st.scene, model, xw[0], vw[0], L, a.k) if L else None
             moved += w is not None
@@ -409,13 +528,13 @@ def main() -> None:
         tot = np.zeros(3)
         with torch.no_grad():
             for st, xw, vw in data["val"]:
-                c, cv, cc = st.rollout_cost(xw, vw, a.lam)
+                c, cv, cc = st.rollout_cost(xw, vw, a.lam, a.coarse, a.lam_e)
                 tot += (float(c), cv, cc)
         return tuple(tot / n_va)
 
     def save(best, hist) -> None:
-        meta = {k: v for k, v in lm.meta.items() if k not in ("architecture", "training")}
-        meta["training"] = {"kind": "rollout", "k": a.k, "lam": a.lam, "onpolicy": a.onpolicy, "epochs": len(hist) - 1, "best_epoch": best[2],
+        meta = dict(meta0)
+        meta["training"] = {"kind": "rollout", "base": a.base, "zero_last": a.zero_last, "k": a.k, "lam": a.lam, "coarse": a.coarse, "lam_e": a.lam_e, "onpolicy": a.onpolicy, "epochs": len(hist) - 1, "best_epoch": best[2],
                             "init": a.init, "scenes": a.scenes, "seconds": a.seconds, "every": a.every, "lr": a.lr,
                             "batch": a.batch, "windows_train": n_tr, "windows_val": n_va,
                             "command": "python validation/rollout_trial.py " + " ".join(
@@ -439,7 +558,7 @@ def main() -> None:
             loss = 0.0
             for w in order[b0:b0 + a.batch]:
                 st, xw, vw = data["train"][w]
-                c, _, _ = st.rollout_cost(xw, vw, a.lam)
+                c, _, _ = st.rollout_cost(xw, vw, a.lam, a.coarse, a.lam_e)
                 loss = loss + c / a.batch
             if not torch.isfinite(loss):
                 continue

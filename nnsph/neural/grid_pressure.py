@@ -109,3 +109,38 @@ class GridEOSPressure:
         interp_bspline(rho, self.dx, x, rho_out, ORDER)
         rho_out *= self.rho_scale
         interp_bspline(self.p, self.dx, x, p_out, ORDER)
+
+
+class GridEOSResidual:
+    """`PressureModel`: the grid-EOS force plus a per-cell network's force (`NeuralPressure`) on
+    top of it, f_i = f_i^gridEOS + f_i^net. A model file gets it when its meta has
+    `"base": "grid_eos"` (`nnsph.neural.pressure.neural_pressure_model`); the viscosity and
+    the reported rho / p are the grid EOS's. Trained by `validation/rollout_trial.py --base
+    grid_eos` (a residual fitted one step at a time sprays: `docs/ablation/residual.md`)."""
+
+    fuses_viscosity = False
+
+    def __init__(self, scene: Scene, model, backend: str = "numba"):
+        from nnsph.neural.pressure import NeuralPressure
+
+        self.geos = GridEOSPressure(scene)
+        self.net = NeuralPressure(scene, model, backend)
+        self.name = self.net.name
+        self.model = model
+        self.notes = self.net.notes
+        self._f = self._rho = self._p = None
+
+    @property
+    def active_total(self):
+        return self.net.active_total
+
+    @property
+    def calls(self):
+        return self.net.calls
+
+    def __call__(self, sim, rho_out, p_out, f_out, a_out):
+        if self._f is None or self._f.shape != f_out.shape:
+            self._f, self._rho, self._p = np.empty_like(f_out), np.empty_like(rho_out), np.empty_like(p_out)
+        self.net(sim, self._rho, self._p, self._f, a_out)
+        self.geos(sim, rho_out, p_out, f_out, a_out)
+        f_out += self._f

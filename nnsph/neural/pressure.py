@@ -364,7 +364,8 @@ def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
     """The pressure model for `nnsph simulate --solver neural --model DIR`.
 
     model_dir: a model folder or model.pt (a per-cell MLP gives `NeuralPressure`, a U-Net
-    `nnsph.neural.cnn.CNNPressure`); presets "oracle" (`OraclePressure`), "grid_eos" (the
+    `nnsph.neural.cnn.CNNPressure`, one whose meta has "base": "grid_eos" the grid EOS plus the
+    network, `nnsph.neural.grid_pressure.GridEOSResidual`); presets "oracle" (`OraclePressure`), "grid_eos" (the
     network-free `nnsph.neural.grid_pressure.GridEOSPressure`), "thesis" (the bundled thesis
     model 3); None for the bundled
     model (nnsph/pretrained/model.pt). Raises `ModelFileError` (no or bad model file) or
@@ -384,6 +385,10 @@ def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
             raise ModelFileError("no bundled model yet (nnsph/pretrained/ holds no model.pt); "
                                  "pass --model MODEL_DIR with a trained model folder")
     model = load_model(model_dir)
+    if model.meta.get("base") == GRID_EOS:  # a network on top of the grid EOS
+        from nnsph.neural.grid_pressure import GridEOSResidual
+
+        return GridEOSResidual(scene, model, backend)
     if model.meta.get("architecture", {}).get("type") == "unet":
         from nnsph.neural.cnn import CNNPressure
 
