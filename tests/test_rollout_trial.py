@@ -77,8 +77,14 @@ def test_collision_mask_matches_enforce_collisions(setup):
     assert np.array_equal(v * mask, v_pkg)
 
 
-def test_rollout_gradient_matches_finite_difference(setup):
-    _, _, st, xw, vw = setup
+@pytest.mark.parametrize("base", [None, "grid_eos"])
+def test_rollout_gradient_matches_finite_difference(setup, base):
+    """The rollout cost's gradient in a last-layer weight equals a central difference (also with
+    the grid EOS under the network)."""
+    scene, lm, st, xw, vw = setup
+    if base:
+        st = rt.TorchModelStep(scene, rt.double_net(lm), lm.input_divisors.numpy(), lm.force_max,
+                               lm.meta["feature_spec"]["p0"], base=base)
     w = st.net.linears[-1].weight
     c, _, _ = st.rollout_cost(xw, vw, lam=1.0)
     c.backward()

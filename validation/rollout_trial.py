@@ -299,7 +299,8 @@ class TorchModelStep:
         rho = torch.zeros(self.nx * self.ny, dtype=torch.float64).index_add(
             0, idx.reshape(-1), (w * (P.m / self.dx ** 2)).reshape(-1)) + self.rho_b
         p = torch.clamp(P.B * ((rho / self.rho_rest) ** P.gamma - 1.0), min=0.0)
-        phi = torch.where(p > 0, p / (rho * self.rho_scale), torch.zeros_like(p))
+        # clamped denominator: keeps the branch where() discards finite in empty cells (0 / 0)
+        phi = torch.where(p > 0, p / (torch.clamp(rho, min=1e-12) * self.rho_scale), torch.zeros_like(p))
         f = -P.m * (phi[idx][:, :, None] * gw).sum(1)
         return f, (rho[idx] * w).sum(1) * self.rho_scale
 
@@ -385,11 +386,13 @@ class TorchModelStep:
         return torch.zeros(nbx * nby, 2, dtype=torch.float64).index_add(0, bi * nby + bj, q)
 
     def rollout_cost(self, xw: np.ndarray, vw: np.ndarray, lam: float, coarse: int = 0,
-                     lam_e: float = 0.0) -> tuple[torch.Tensor, float, float]:
+                     lam_e: float = 0.0, truncate: int = 0) -> tuple[torch.Tensor, float, float]:
         """Cost of one window (module doc): (C, velocity term, compression term); with `coarse` B > 0
         the velocity term compares momenta summed over B x B-cell blocks (each run's own particles
         in a block) instead of particle by particle, and `lam_e` adds the kinetic-energy excess
-        lam_e sum_k max(mean_i |v_k,i|^2 - mean_i |v^ref_k,i|^2, 0) in the velocity term's scale."""
+        lam_e sum_k max(mean_i |v_k,i|^2 - mean_i |v^ref_k,i|^2, 0) in the velocity term's scale;
+        `truncate` T > 0 detaches the state every T steps (truncated back-propagation: the cost still
+        covers the whole window, the gradient of each term reaches back at most T steps)."""
         P = self.P
         x = torch.as_tensor(xw[0])
         v = torch.as_tensor(vw[0])
@@ -411,10 +414,15 @@ class TorchModelStep:
             scale = float((((ref_v[1:] - free[1:]) ** 2).sum(2).mean(1) + gk2).sum())
         cv, cc, ce = 0.0, 0.0, 0.0
         for k in range(1, K + 1):
+            if truncate and k > 1 and (k - 1) % truncate == 0:
+                x, v = x.detach(), v.detach()
             f, rho = self.pressure_force(x)
             v = v + P.dt * (f / P.m + self.viscosity(x, v, rho.detach(), pairs) + self.g)
             v = v * torch.as_tensor(self.collision_mask(x.detach().numpy(), v.detach().numpy()))
             x = x + P.dt * v
+            if not bool(torch.isfinite(x.detach()).all()):  # blown up: the caller skips a non-finite cost
+                nan = float("nan")
+                return torch.tensor(nan, dtype=torch.float64), nan, nan
             if coarse:
                 d = self.block_sums(x, v, coarse) - self.block_sums(ref_x[k], ref_v[k], coarse)
                 cv = cv + (d * d).sum() / n
@@ -462,6 +470,8 @@ def main() -> None:
     ap.add_argument("--coarse", type=int, default=0,
                     help="velocity term on momenta summed over B x B-cell blocks (0: particle by particle)")
     ap.add_argument("--lam-e", type=float, default=0.0, help="weight of the kinetic-energy-excess term")
+    ap.add_argument("--truncate", type=int, default=0,
+                    help="back-propagate at most T steps (detach the state every T steps; 0: the whole window)")
     ap.add_argument("--init", default="bundled", help="bundled, scratch, or a model folder to start from")
     ap.add_argument("--base", default="none", choices=["none", GRID_EOS],
                     help="grid_eos: train the network as a force on top of the grid EOS (GridEOSResidual)")
@@ -529,12 +539,12 @@ def main() -> None:
         with torch.no_grad():
             for st, xw, vw in data["val"]:
                 c, cv, cc = st.rollout_cost(xw, vw, a.lam, a.coarse, a.lam_e)
-                tot += (float(c), cv, cc)
+                tot += (float(c), cv, cc)  # a blown-up window makes the epoch's cost NaN: never the best
         return tuple(tot / n_va)
 
     def save(best, hist) -> None:
         meta = dict(meta0)
-        meta["training"] = {"kind": "rollout", "base": a.base, "zero_last": a.zero_last, "k": a.k, "lam": a.lam, "coarse": a.coarse, "lam_e": a.lam_e, "onpolicy": a.onpolicy, "epochs": len(hist) - 1, "best_epoch": best[2],
+        meta["training"] = {"kind": "rollout", "truncate": a.truncate, "base": a.base, "zero_last": a.zero_last, "k": a.k, "lam": a.lam, "coarse": a.coarse, "lam_e": a.lam_e, "onpolicy": a.onpolicy, "epochs": len(hist) - 1, "best_epoch": best[2],
                             "init": a.init, "scenes": a.scenes, "seconds": a.seconds, "every": a.every, "lr": a.lr,
                             "batch": a.batch, "windows_train": n_tr, "windows_val": n_va,
                             "command": "python validation/rollout_trial.py " + " ".join(
@@ -552,17 +562,22 @@ def main() -> None:
         t1 = time.perf_counter()
         refresh("train", ep)
         order = rng.permutation(n_tr)
-        tc = []
+        tc, skipped = [], 0
         for b0 in range(0, n_tr, a.batch):
             opt.zero_grad()
             loss = 0.0
             for w in order[b0:b0 + a.batch]:
                 st, xw, vw = data["train"][w]
-                c, _, _ = st.rollout_cost(xw, vw, a.lam, a.coarse, a.lam_e)
+                c, _, _ = st.rollout_cost(xw, vw, a.lam, a.coarse, a.lam_e, a.truncate)
                 loss = loss + c / a.batch
             if not torch.isfinite(loss):
+                skipped += 1
                 continue
             loss.backward()
+            if not all(bool(torch.isfinite(q.grad).all()) for q in net.parameters()):
+                opt.zero_grad()  # a non-finite gradient would poison the weights: skip the step
+                skipped += 1
+                continue
             torch.nn.utils.clip_grad_norm_(net.parameters(), a.clip)
             opt.step()
             tc.append(float(loss.detach()))
@@ -572,10 +587,11 @@ def main() -> None:
                 print(f"  epoch {ep}: {done}/{n_tr} windows, {done / el:.2f}/s, ETA {(n_tr - done) * el / done:.0f} s, "
                       f"cost {np.mean(tc[-25:]):.4g}", flush=True)
         vc = evaluate_val()
-        hist.append({"epoch": ep, "train_cost": float(np.mean(tc)), "val_cost": vc[0], "val_velocity": vc[1],
-                     "val_compression": vc[2], "seconds": time.perf_counter() - t1})
+        hist.append({"epoch": ep, "train_cost": float(np.mean(tc)) if tc else float("nan"), "val_cost": vc[0],
+                     "val_velocity": vc[1], "val_compression": vc[2], "skipped_steps": skipped,
+                     "seconds": time.perf_counter() - t1})
         print(f"epoch {ep}: train {hist[-1]['train_cost']:.4g}  validation {vc[0]:.4g} (velocity {vc[1]:.4g}, "
-              f"compression {vc[2]:.4g})  {hist[-1]['seconds']:.0f} s", flush=True)
+              f"compression {vc[2]:.4g})  {skipped} non-finite steps skipped  {hist[-1]['seconds']:.0f} s", flush=True)
         if vc[0] < best[0]:
             best = (vc[0], {k: v.clone() for k, v in net.state_dict().items()}, ep)
         save(best, hist)  # after every epoch: an interrupted run keeps its best model so far
