@@ -511,7 +511,7 @@ def main() -> None:
     st0, xw0, _ = data["train"][len(data["train"]) // 2]
     agree = agreement(st0.scene, bundled_model_path(), xw0[0], base)
     print(f"data: {n_tr} training / {n_va} validation windows of {a.k} steps ({time.perf_counter() - t0:.0f} s); "
-          f"torch step vs NeuralPressure: max rel. force difference {agree:.2e}", flush=True)
+          f"torch step vs the package: max rel. force difference {agree:.2e}", flush=True)
 
     wcsph_rows = {part: list(rows) for part, rows in data.items()}  # the WCSPH-state windows
 
