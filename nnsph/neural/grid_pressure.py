@@ -125,7 +125,7 @@ class GridEOSResidual:
 
         self.geos = GridEOSPressure(scene)
         self.net = NeuralPressure(scene, model, backend)
-        self.name = self.net.name
+        self.name = "grid_eos+neural"
         self.model = model
         self.notes = self.net.notes
         self._f = self._rho = self._p = None
