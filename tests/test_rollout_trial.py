@@ -140,6 +140,9 @@ def test_base_in_the_model_file_selects_the_composite(setup, tmp_path):
     save_model(tmp_path / "residual", lm.net, {**meta, "base": "grid_eos"})
     assert isinstance(neural_pressure_model(scene, tmp_path / "plain"), NeuralPressure)
     assert isinstance(neural_pressure_model(scene, tmp_path / "residual"), GridEOSResidual)
+    save_model(tmp_path / "typo", lm.net, {**meta, "base": "grideos"})
+    with pytest.raises(ValueError, match=r"typo.*field 'base' is 'grideos'; allowed: 'grid_eos'"):
+        neural_pressure_model(scene, tmp_path / "typo")
 
 
 def test_coarse_velocity_term_ignores_order_within_a_block(setup):

@@ -365,10 +365,9 @@ def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
 
     model_dir: a model folder or model.pt (a per-cell MLP gives `NeuralPressure`, a U-Net
     `nnsph.neural.cnn.CNNPressure`, one whose meta has "base": "grid_eos" the grid EOS plus the
-    network, `nnsph.neural.grid_pressure.GridEOSResidual`); presets "oracle" (`OraclePressure`), "grid_eos" (the
-    network-free `nnsph.neural.grid_pressure.GridEOSPressure`), "thesis" (the bundled thesis
-    model 3); None for the bundled
-    model (nnsph/pretrained/model.pt). Raises `ModelFileError` (no or bad model file) or
+    network, `nnsph.neural.grid_pressure.GridEOSResidual`); presets "oracle" (`OraclePressure`),
+    "grid_eos" (the network-free `nnsph.neural.grid_pressure.GridEOSPressure`), "thesis" (the
+    bundled thesis model 3); None for the bundled model (nnsph/pretrained/model.pt). Raises `ModelFileError` (no or bad model file) or
     `ModelSpecError` (model does not fit the scene), both ValueErrors with a readable message.
     """
     if model_dir is not None and str(model_dir) == ORACLE:
@@ -385,7 +384,11 @@ def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
             raise ModelFileError("no bundled model yet (nnsph/pretrained/ holds no model.pt); "
                                  "pass --model MODEL_DIR with a trained model folder")
     model = load_model(model_dir)
-    if model.meta.get("base") == GRID_EOS:  # a network on top of the grid EOS
+    base = model.meta.get("base")
+    if base is not None and base != GRID_EOS:
+        raise ModelFileError(f"{model.path}: field 'base' is {base!r}; allowed: {GRID_EOS!r} (a network on top of "
+                             "the grid EOS) or absent")
+    if base == GRID_EOS:
         from nnsph.neural.grid_pressure import GridEOSResidual
 
         return GridEOSResidual(scene, model, backend)
