@@ -225,7 +225,7 @@ class TorchModelStep:
         if base == GRID_EOS:  # the grid EOS's constants and its static boundary density
             geos = GridEOSPressure(scene)
             self.rho_rest, self.rho_scale = geos.rho_rest, geos.rho_scale
-            self.rho_b = torch.as_tensor(geos._boundary(make_simulation(scene).xb), dtype=torch.float64).reshape(-1)
+            self.rho_b = torch.as_tensor(geos._boundary(self.xb.numpy()), dtype=torch.float64).reshape(-1)
         elif base is not None:
             raise ValueError(f"base must be None or {GRID_EOS!r}, got {base!r}")
 
@@ -308,7 +308,7 @@ class TorchModelStep:
         """(f [n, 2] pressure force, rho [n] the density the step's viscosity reads) at fluid
         positions x [n, 2]: the network's force and its bilinear grid density, or with base
         "grid_eos" the grid EOS's force plus the network's and the grid EOS's density
-        (`GridEOSPlusNet`)."""
+        (`GridEOSResidual`)."""
         f, rho = self.network_force(x)
         if self.base == GRID_EOS:
             f_b, rho = self.grid_eos_force(x)
@@ -405,11 +405,11 @@ class TorchModelStep:
         ref_x, ref_v = torch.as_tensor(xw), torch.as_tensor(vw)
         free = ref_v[0][None] + gv * P.dt * torch.arange(K + 1, dtype=torch.float64)[:, None, None]
         gk2 = (float(np.hypot(*P.gravity)) * P.dt * torch.arange(1, K + 1, dtype=torch.float64)) ** 2
-        ones = torch.ones(n, 2, dtype=torch.float64)
-        if coarse:
+        if coarse:  # nb2[k] = sum_b n_b^2 / n of the reference's particles at step k (coherent block motion)
+            ones = torch.ones(n, 2, dtype=torch.float64)
+            nb2 = [0.0] + [float((self.block_sums(ref_x[k], ones, coarse)[:, 0] ** 2).sum()) / n for k in range(1, K + 1)]
             scale = sum(float((self.block_sums(ref_x[k], ref_v[k] - free[k], coarse) ** 2).sum()) / n
-                        + float(gk2[k - 1]) * float((self.block_sums(ref_x[k], ones, coarse)[:, 0] ** 2).sum()) / n
-                        for k in range(1, K + 1))
+                        + float(gk2[k - 1]) * nb2[k] for k in range(1, K + 1))
         else:
             scale = float((((ref_v[1:] - free[1:]) ** 2).sum(2).mean(1) + gk2).sum())
         cv, cc, ce = 0.0, 0.0, 0.0
@@ -428,9 +428,8 @@ class TorchModelStep:
                 cv = cv + (d * d).sum() / n
             else:
                 cv = cv + ((v - ref_v[k]) ** 2).sum(1).mean()
-            if lam_e:  # in the velocity term's units: x sum_b n_b^2 / n (coherent block motion) when coarse
-                w_e = float((self.block_sums(ref_x[k], ones, coarse)[:, 0] ** 2).sum()) / n if coarse else 1.0
-                ce = ce + w_e * torch.clamp((v * v).sum(1).mean() - float((ref_v[k] ** 2).sum(1).mean()), min=0.0)
+            if lam_e:  # in the velocity term's units: x nb2[k] when coarse
+                ce = ce + (nb2[k] if coarse else 1.0) * torch.clamp((v * v).sum(1).mean() - float((ref_v[k] ** 2).sum(1).mean()), min=0.0)
             if lam:
                 cc = cc + self.sph_compression(x, pairs) / E_S
         cv, cc = (cv + lam_e * ce) / scale, cc / K
