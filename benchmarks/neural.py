@@ -6,7 +6,7 @@
 
 The thesis scene is timed over its whole run (10k steps, the mean per step, as Table 6.1); the
 large scenes over a short window after the warm-up (`--steps` at 5k particles, scaled down with
-size), which is the still-ordered column: WCSPH's cheapest phase (see `nnsph.neural.evaluate.bench`).
+size), which is the still-ordered column: WCSPH's cheapest phase (see `nnsph.eval.bench.bench`).
 
 Without --model it uses the bundled model, or else trains a quick one on the dam break (a short
 WCSPH run, ~20 s): the timings depend on the network's size and the number of active cells,
@@ -23,8 +23,8 @@ from pathlib import Path
 from rich.console import Console
 
 from nnsph.cli.neural import print_bench
-from nnsph.neural.evaluate import bench, write_bench_json
-from nnsph.neural.pressure import bundled_model_path
+from nnsph.eval.bench import bench, write_bench_json
+from nnsph.pressure.factory import bundled_model_path
 from nnsph.scene.config import load_scene, scene_from_dict
 
 
@@ -51,7 +51,7 @@ def quick_model(root: Path) -> Path:
     import torch
 
     from nnsph.data.generate import GenerateConfig, Source, generate
-    from nnsph.nn.train import TrainConfig, train
+    from nnsph.train.mlp import TrainConfig, train
 
     generate(GenerateConfig(source=[Source(scene="dam_break")], frames=60), root / "ds", workers=0, progress=False)
     torch.set_num_threads(1)

@@ -20,8 +20,8 @@ import time
 import torch
 import torch.nn.functional as F
 
-from nnsph.nn.model import MLP, xavier_init_
-from nnsph.nn.train import FlatAdam, mean_c0, train_epoch
+from nnsph.models.mlp import MLP, xavier_init_
+from nnsph.train.mlp import FlatAdam, mean_c0, train_epoch
 
 # Thesis chapter 5: samples x 300 epochs in the measured minutes (Intel i7 3770, TensorFlow).
 THESIS = (

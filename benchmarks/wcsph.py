@@ -30,7 +30,8 @@ import numba
 
 from nnsph.io.atomic import write_json
 from nnsph.scene.config import scene_from_dict
-from nnsph.sph.solver import Timers, make_simulation
+from nnsph.simulation import make_simulation
+from nnsph.util.timers import Timers
 
 REFERENCE = {  # issue 2: median of 3, same machine kind, 2D dam break, support 2 dx, float64
     "PySPH 1.0b2": {80000: (41.1, 25.1)},

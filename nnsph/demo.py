@@ -17,15 +17,16 @@ from nnsph.scene.config import load_scene
 
 def run_demo(out: Path, frames: int | None = None, console: Console | None = None,
              bench_steps: int | None = None) -> dict:
-    from nnsph.neural.evaluate import bench, evaluate
-    from nnsph.neural.pressure import bundled_model_path
+    from nnsph.eval.bench import bench
+    from nnsph.eval.runs import evaluate
+    from nnsph.pressure.factory import bundled_model_path, pressure_model
 
     console = console or Console()
     out = Path(out)
     scene = load_scene("dam_break")
     if not bundled_model_path().is_file():
         return _wcsph_only(scene, out, frames, console)
-    report = evaluate(scene, None, out, frames=frames, video=True)
+    report = evaluate(scene, pressure_model(scene), out, frames=frames, video=True)
     # Table 6.1 is the mean per step over the run (its first `frames` frames when shortened)
     timing = bench(load_scene("dam_break", [f"time.frames={frames}"]) if frames else scene, None, steps=bench_steps)
     _write_timing(out, timing)
@@ -46,7 +47,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
 
 
 def _write_timing(out: Path, t: dict) -> Path:
-    from nnsph.neural.evaluate import write_bench_json
+    from nnsph.eval.bench import write_bench_json
 
     write_bench_json(out / "timing.json", t)
     rows = ["| operation | WCSPH ms | thesis ms | | operation | neural ms | thesis ms |", "|---|---|---|---|---|---|---|"]

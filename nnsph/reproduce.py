@@ -87,9 +87,9 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
               console: Console | None = None) -> Path:
     """Run every stage (skipping finished ones) and write out/report.md; returns its path."""
     from nnsph.data.generate import generate, load_config
-    from nnsph.neural.evaluate import bench, write_bench_json
-    from nnsph.nn.cnn import CNNConfig
-    from nnsph.nn.train import TrainConfig
+    from nnsph.eval.bench import bench, write_bench_json
+    from nnsph.train.unet import CNNConfig
+    from nnsph.train.mlp import TrainConfig
     from nnsph.scene.config import load_scene
 
     console = console or Console()
@@ -142,8 +142,8 @@ def reproduce(out: Path, scale: str = "quick", resume: bool = False, workers: in
 
 
 def _train_job(ddir: str, mdir: str, tcfg, key: dict) -> dict:
-    from nnsph.nn.cnn import CNNConfig, train_cnn
-    from nnsph.nn.train import train
+    from nnsph.train.unet import CNNConfig, train_cnn
+    from nnsph.train.mlp import train
 
     if isinstance(tcfg, CNNConfig):
         ckpt = Path(mdir) / "checkpoint.pt"
@@ -168,13 +168,15 @@ def _train_job(ddir: str, mdir: str, tcfg, key: dict) -> dict:
 
 
 def _eval_job(scene_name: str, mdir: str, edir: str, frames, video: bool, key: dict) -> dict:
-    from nnsph.neural.evaluate import evaluate
+    from nnsph.eval.runs import evaluate
+    from nnsph.pressure.factory import pressure_model
     from nnsph.scene.config import load_scene
 
     e = Path(edir)
     if e.exists():
         shutil.rmtree(e)
-    report = evaluate(load_scene(scene_name), Path(mdir), e, frames=frames, video=video, progress=False, threads=1)
+    scene = load_scene(scene_name)
+    report = evaluate(scene, pressure_model(scene, Path(mdir)), e, frames=frames, video=video, progress=False, threads=1)
     _strip(e, scene_name)
     _mark(e, key)
     return report
@@ -438,7 +440,7 @@ def _closing_the_gaps(out: Path, metrics: dict) -> list[str]:
 def _timing_table(bench: dict) -> list[str]:
     if not bench:
         return []
-    from nnsph.neural.evaluate import THESIS_NEURAL, THESIS_WCSPH
+    from nnsph.eval.bench import THESIS_NEURAL, THESIS_WCSPH
 
     L = ["## Per-operation timing, dam break (thesis Table 6.1), ms per step", "",
          "| operation | thesis | " + " | ".join(f"ours ({m})" for m in bench) + " |", "|---|---|" + "---|" * len(bench)]

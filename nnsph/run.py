@@ -17,7 +17,10 @@ import nnsph
 from nnsph.io.atomic import write_text
 from nnsph.io.trajectory import FrameRecorder, Trajectory, write_trajectory
 from nnsph.scene.config import Scene, scene_to_toml
-from nnsph.sph.solver import PressureModel, Simulation, SimulationError, Timers, make_simulation
+from nnsph.pressure.base import PressureModel
+from nnsph.simulation import Simulation, SimulationError, make_simulation
+from nnsph.sph.params import SPHParams
+from nnsph.util.timers import Timers
 
 
 @dataclass(frozen=True)
@@ -64,7 +67,8 @@ class _FrameSink:
 
 def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: int | None = None,
              progress: bool = True, timers: Timers | None = None, solver_name: str | None = None,
-             on_frame: Callable[[int, Simulation], None] | None = None, threads: int | None = None) -> RunResult:
+             on_frame: Callable[[int, Simulation], None] | None = None, threads: int | None = None,
+             params: SPHParams | None = None) -> RunResult:
     """Run `scene` for `frames` frames (default: the scene's), recording frame k at t = k / fps.
 
     Each recorded frame holds the state and the pressure force computed from it (the force
@@ -73,7 +77,7 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
     threads for this run (default: 1 below 3000 fluid particles, where thread start-up costs
     more than it saves, else all).
     """
-    sim = make_simulation(scene, pressure_model, timers=timers)
+    sim = make_simulation(scene, pressure_model, timers=timers, params=params)
     set_threads(threads, sim.n_fluid)
     n_frames = frames or scene.time.frames
     frame_dt = 1.0 / scene.time.fps
@@ -96,7 +100,6 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
                     if k == n_frames:
                         break
                 sim.integrate()
-                sim.n_clipped += int(sim._clipped.sum())
                 sim.check()
                 bar.advance(sim.step_count)
     except SimulationError as err:

@@ -10,10 +10,11 @@ from nnsph.data.dataset import DatasetError, load_dataset
 from nnsph.data.frames import CHANNELS, FrameGrids, load_frames
 from nnsph.data.generate import GenerateConfig, SimTask, generate
 from nnsph.grid.features import rotate_grid, rotate_vectors
-from nnsph.nn.cnn import CNNConfig, UNet, active_mask, cnn_cost, divergence, train_cnn
-from nnsph.nn.modelfile import ModelSpecError, load_model
-from nnsph.neural.cnn import CNNPressure
-from nnsph.neural.pressure import neural_pressure_model
+from nnsph.models.unet import UNet, active_mask
+from nnsph.train.unet import CNNConfig, cnn_cost, divergence, train_cnn
+from nnsph.models.modelfile import ModelSpecError, load_model
+from nnsph.pressure.unet import CNNPressure
+from nnsph.pressure.factory import pressure_model
 from nnsph.run import simulate
 from nnsph.scene.config import scene_from_dict, scene_to_toml
 
@@ -130,14 +131,14 @@ def test_cnn_model_file_and_simulation(cnn_model):
     model = load_model(cnn_model)
     assert model.meta["architecture"]["type"] == "unet" and model.meta["feature_spec"]["feature_order"] == list(CHANNELS)
     sc = scene_from_dict(SCENE)
-    pm = neural_pressure_model(sc, cnn_model)
+    pm = pressure_model(sc, cnn_model)
     assert isinstance(pm, CNNPressure)
     res = simulate(sc, pm, frames=4, progress=False)
     assert res.ok and np.isfinite(res.trajectory.positions).all()
     assert pm.calls > 0 and pm.n_active > 0
     # any grid size runs (fully convolutional), with a note that it differs from training
     big = scene_from_dict({**SCENE, "domain": {"cells": [40, 32], "wall": 1}})
-    pm2 = neural_pressure_model(big, cnn_model)
+    pm2 = pressure_model(big, cnn_model)
     assert any("trained on 24 x 24" in n for n in pm2.notes)
     assert simulate(big, pm2, frames=2, progress=False).ok
     # zero pressure everywhere: exactly zero force (the active mask)
@@ -146,7 +147,7 @@ def test_cnn_model_file_and_simulation(cnn_model):
     inp[0, 3] = 1.0
     assert not np.any(pm.cell_forces(inp))
     with pytest.raises(ModelSpecError, match="gamma"):
-        neural_pressure_model(scene_from_dict({**SCENE, "physics": {"sound_speed": 120.0, "gamma": 5.0}}), cnn_model)
+        pressure_model(scene_from_dict({**SCENE, "physics": {"sound_speed": 120.0, "gamma": 5.0}}), cnn_model)
 
 
 def test_train_cli_cnn_on_a_cell_dataset_is_a_clear_error(tmp_path):

@@ -9,7 +9,9 @@ from typer.testing import CliRunner
 
 from nnsph.cli.main import app
 from nnsph.io.trajectory import read_trajectory
-from nnsph.neural.evaluate import NEURAL_OPS, WCSPH_OPS, bench, evaluate, run_steps
+from nnsph.eval.bench import NEURAL_OPS, WCSPH_OPS, bench, run_steps
+from nnsph.eval.runs import evaluate
+from nnsph.pressure.factory import pressure_model
 from nnsph.scene.config import scene_from_dict, scene_to_toml
 
 runner = CliRunner()
@@ -32,7 +34,8 @@ def scene_file(tmp_path_factory):
 
 
 def test_evaluate_writes_metrics_plots_video_and_runs(model_dir, tmp_path):
-    report = evaluate(tiny_scene(), model_dir, tmp_path, frames=4, progress=False)
+    sc = tiny_scene()
+    report = evaluate(sc, pressure_model(sc, model_dir), tmp_path, frames=4, progress=False)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m == json.loads(json.dumps(report))
     assert RUN_KEYS <= set(m["reference"]) and RUN_KEYS <= set(m["model"])
@@ -65,8 +68,8 @@ def test_evaluate_cli_with_the_oracle(scene_file, tmp_path):
 
 
 def test_evaluate_takes_a_pressure_model_object(tmp_path):
-    from nnsph.neural.pressure import OraclePressure
-    from nnsph.sph.solver import WCSPHPressure
+    from nnsph.pressure.oracle import OraclePressure
+    from nnsph.pressure.wcsph import WCSPHPressure
 
     sc = tiny_scene()
     m = evaluate(sc, OraclePressure(sc), tmp_path / "o", frames=3, progress=False, video=False)

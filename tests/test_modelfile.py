@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from nnsph.grid.features import FEATURE_ORDER
-from nnsph.nn.model import MLP, xavier_init_
-from nnsph.nn.modelfile import (
+from nnsph.models.mlp import MLP, xavier_init_
+from nnsph.models.modelfile import (
     ModelFileError,
     ModelSpecError,
     check_spec,

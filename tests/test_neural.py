@@ -11,20 +11,17 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from nnsph.grid.features import GridWorkspace, active_cells, cell_features_at, flag_grid
-from nnsph.neural.mlp import FusedMLP, TorchMLP
-from nnsph.neural.pressure import (
-    NeuralPressure,
-    OraclePressure,
-    active_cells_separable,
-    bundled_model_path,
-    debias_to_grid,
-    neural_pressure_model,
-)
-from nnsph.nn.model import MLP, xavier_init_
-from nnsph.nn.modelfile import ModelFileError, ModelSpecError, load_model
+from nnsph.models.mlp_fused import FusedMLP, TorchMLP
+from nnsph.pressure.factory import bundled_model_path, pressure_model
+from nnsph.pressure.mlp import NeuralPressure, active_cells_separable, debias_to_grid
+from nnsph.pressure.oracle import OraclePressure
+from nnsph.models.mlp import MLP, xavier_init_
+from nnsph.models.modelfile import ModelFileError, ModelSpecError, load_model
 from nnsph.run import simulate
 from nnsph.scene.config import scene_from_dict, scene_to_toml
-from nnsph.sph.solver import SPHParams, WCSPHPressure, make_simulation
+from nnsph.pressure.wcsph import WCSPHPressure
+from nnsph.simulation import make_simulation
+from nnsph.sph.params import SPHParams
 
 # A 24 x 24 dam break with an obstacle: ~100 fluid particles, fast to simulate and to learn.
 TINY_SCENE = {"name": "tiny_dam", "domain": {"cells": [24, 24], "wall": 1},
@@ -41,7 +38,7 @@ def build_tiny_model(root: Path, frames: int = 25, epochs: int = 15) -> Path:
     """Generate a small dataset from the tiny scene and train a thesis-architecture network on
     it (a few seconds); returns the model folder."""
     from nnsph.data.generate import GenerateConfig, Source, generate
-    from nnsph.nn.train import TrainConfig, train
+    from nnsph.train.mlp import TrainConfig, train
 
     root.mkdir(parents=True, exist_ok=True)
     (root / "tiny.toml").write_text(scene_to_toml(tiny_scene()))
@@ -139,7 +136,7 @@ def test_oracle_reproduces_splatted_and_interpolated_wcsph_forces(moved_state):
 def test_neural_grids_match_workspace_and_step4_is_plain_bilinear(model_dir, moved_state):
     sc = tiny_scene()
     x, v = moved_state
-    nm = NeuralPressure(sc, load_model(model_dir))
+    nm = NeuralPressure(sc, SPHParams.from_scene(sc), load_model(model_dir))
     sim = make_simulation(sc, nm, x0=x, v0=v)
     sim.prepare()
     P = SPHParams.from_scene(sc)
@@ -165,7 +162,7 @@ def test_neural_grids_match_workspace_and_step4_is_plain_bilinear(model_dir, mov
 def test_bias_removal_gives_exactly_zero_for_zero_pressures(model_dir):
     sc = tiny_scene()
     model = load_model(model_dir)
-    nm = NeuralPressure(sc, model)
+    nm = NeuralPressure(sc, SPHParams.from_scene(sc), model)
     flags = flag_grid(sc.solid_mask())
     zero = np.zeros(sc.shape)
     cells = np.arange(zero.size)
@@ -191,7 +188,7 @@ def test_bias_removal_gives_exactly_zero_for_zero_pressures(model_dir):
 def test_cached_bias_equals_the_per_step_one(model_dir, moved_state):
     sc = tiny_scene()
     model = load_model(model_dir)
-    nm = NeuralPressure(sc, model)
+    nm = NeuralPressure(sc, SPHParams.from_scene(sc), model)
     sim = make_simulation(sc, nm, x0=moved_state[0], v0=moved_state[1])
     sim.prepare()
     pg = nm.ws.p_grid.copy()
@@ -214,7 +211,7 @@ def test_cached_bias_equals_the_per_step_one(model_dir, moved_state):
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_collision_enforcement_keeps_particles_out_of_solids(model_dir, moved_state, seed, cells_per_step, steps):
     sc = tiny_scene()
-    nm = NeuralPressure(sc, load_model(model_dir))
+    nm = NeuralPressure(sc, SPHParams.from_scene(sc), load_model(model_dir))
     sim = make_simulation(sc, nm, x0=moved_state[0], v0=moved_state[1])
     rng = np.random.default_rng(seed)
     solid = sc.solid_mask()
@@ -230,13 +227,13 @@ def test_collision_enforcement_keeps_particles_out_of_solids(model_dir, moved_st
 
 def test_fused_step_equals_the_per_operation_path(model_dir, moved_state):
     """Normal runs take the one-call path; timing any operation takes the staged one: same bits."""
-    from nnsph.sph.solver import Timers
+    from nnsph.util.timers import Timers
 
     sc = tiny_scene()
     x, v = moved_state
     runs = {}
     for label, timers in (("fused", None), ("staged", Timers(enabled=True, only={"prediction"}))):
-        nm = NeuralPressure(sc, load_model(model_dir))
+        nm = NeuralPressure(sc, SPHParams.from_scene(sc), load_model(model_dir))
         assert nm.fusable
         sim = make_simulation(sc, nm, x0=x, v0=v, timers=timers)
         for _ in range(15):
@@ -251,7 +248,7 @@ def test_fused_step_equals_the_per_operation_path(model_dir, moved_state):
 
 
 def test_short_neural_run_stays_finite(model_dir):
-    res = simulate(tiny_scene(), neural_pressure_model(tiny_scene(), model_dir), frames=20, progress=False)
+    res = simulate(tiny_scene(), pressure_model(tiny_scene(), model_dir), frames=20, progress=False)
     assert res.ok, res.status
     tr = res.trajectory
     assert tr.n_frames == 20 and np.isfinite(tr.positions).all() and np.isfinite(tr.velocities).all()
@@ -319,20 +316,20 @@ def test_fused_mlp_equals_torch(hidden, m):
 
 def test_model_that_does_not_fit_the_scene_is_refused(model_dir):
     with pytest.raises(ModelSpecError, match="rest_density"):
-        neural_pressure_model(tiny_scene(rest_density=500.0), model_dir)
+        pressure_model(tiny_scene(rest_density=500.0), model_dir)
     with pytest.raises(ModelFileError, match="not found"):
-        neural_pressure_model(tiny_scene(), model_dir / "missing")
-    nm = neural_pressure_model(tiny_scene(sound_speed=60.0), model_dir)  # other stiffness B: a note only
+        pressure_model(tiny_scene(), model_dir / "missing")
+    nm = pressure_model(tiny_scene(sound_speed=60.0), model_dir)  # other stiffness B: a note only
     assert nm.notes and "p0" in nm.notes[0]
-    assert isinstance(neural_pressure_model(tiny_scene(), "oracle"), OraclePressure)
+    assert isinstance(pressure_model(tiny_scene(), "oracle"), OraclePressure)
 
 
 def test_no_bundled_model_is_a_clear_error(tmp_path, monkeypatch):
-    import nnsph.neural.pressure as neural_pressure
+    import nnsph.pressure.factory as neural_pressure
 
     monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda: tmp_path / "none" / "model.pt")
     with pytest.raises(ModelFileError, match="--model"):
-        neural_pressure_model(tiny_scene(), None)
+        pressure_model(tiny_scene(), None)
 
 
 def test_bundled_model_loads_and_fits_the_thesis_scenes():
@@ -340,4 +337,4 @@ def test_bundled_model_loads_and_fits_the_thesis_scenes():
 
     assert bundled_model_path().is_file()
     for name in ("dam_break", "resting_fluid", "falling_fluid"):
-        assert neural_pressure_model(load_scene(name), None).name == "neural"
+        assert pressure_model(load_scene(name), None).name == "neural"

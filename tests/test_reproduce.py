@@ -40,8 +40,8 @@ def test_reproduce_quick_writes_report_and_resumes(tmp_path):
 def test_demo_code_path_on_a_short_run(tmp_path, monkeypatch):
     """The demo with a (tiny, freshly trained) model standing in for the bundled one."""
     from nnsph.data.generate import load_config, generate
-    from nnsph.nn.train import TrainConfig, train
-    import nnsph.neural.pressure as neural_pressure
+    from nnsph.train.mlp import TrainConfig, train
+    import nnsph.pressure.factory as neural_pressure
 
     cfg, _ = load_config("thesis_model2")
     generate(cfg, tmp_path / "ds", workers=0, frames=3, progress=False)

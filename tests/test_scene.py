@@ -5,7 +5,7 @@ import pytest
 
 from nnsph.scene.config import SceneError, load_scene, scene_from_dict, scene_to_toml, bundled_scenes
 from nnsph.scene.generator import random_falling_scene
-from nnsph.sph.solver import initial_fluid
+from nnsph.scene.seeding import initial_fluid
 
 
 def write(tmp_path, text, name="s.toml"):

@@ -12,10 +12,11 @@ from typer.testing import CliRunner
 from nnsph.cli.train import register
 from nnsph.data.dataset import dataset_hash, write_dataset
 from nnsph.grid.features import FEATURE_ORDER
-from nnsph.nn.model import MLP, cost, cost_grad_, l2_term, xavier_init_
-from nnsph.nn.modelfile import load_model
-from nnsph.nn.plots import gaussian_smooth
-from nnsph.nn.train import FlatAdam, TrainConfig, TrainError, mean_c0, train, train_epoch
+from nnsph.models.mlp import MLP, xavier_init_
+from nnsph.train.mlp import cost, cost_grad_, l2_term
+from nnsph.models.modelfile import load_model
+from nnsph.train.plots import gaussian_smooth
+from nnsph.train.mlp import FlatAdam, TrainConfig, TrainError, mean_c0, train, train_epoch
 
 SPEC = {"cell_size": 1.0, "kernel": "cubic_spline", "pressure_source": "pseudo",
         "rest_density": 1000.0, "p0": 1000.0, "gamma": 7.0, "feature_order": FEATURE_ORDER}

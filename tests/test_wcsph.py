@@ -9,7 +9,7 @@ from nnsph.scene.config import load_scene, scene_from_dict
 from nnsph.sph.boundary import enforce_collisions, lattice_sum, particle_mass
 from nnsph.sph.forces import pressure_force, viscosity
 from nnsph.sph.neighbours import CellGrid, sort_by_cell
-from nnsph.sph.solver import make_simulation
+from nnsph.simulation import make_simulation
 
 
 def small_scene(**extra):
@@ -97,7 +97,7 @@ def test_resting_pool_stays_still():
 
 def test_order_of_particles_does_not_matter():
     scene = small_scene()
-    from nnsph.sph.solver import initial_fluid
+    from nnsph.scene.seeding import initial_fluid
 
     x0, v0 = initial_fluid(scene)
     perm = np.random.default_rng(3).permutation(len(x0))
@@ -140,7 +140,7 @@ def test_collision_enforcement_never_enters_solids(px, py, vx, vy):
 
 
 def test_fused_pressure_viscosity_pass_equals_separate_passes():
-    from nnsph.sph.solver import WCSPHPressure
+    from nnsph.pressure.wcsph import WCSPHPressure
 
     scene = load_scene("dam_break")
     a = make_simulation(scene, WCSPHPressure(fuse=True))

@@ -25,7 +25,7 @@ def scenes_cmd() -> None:
     from nnsph.scene.config import bundled_scenes, load_scene
 
     t = Table("name", "grid", "fluid particles", "obstacles", "frames", "file")
-    from nnsph.sph.solver import initial_fluid
+    from nnsph.scene.seeding import initial_fluid
 
     for name, path in sorted(bundled_scenes().items()):
         s = load_scene(name)
@@ -71,12 +71,10 @@ def _pressure_model(solver: str, model: Optional[Path], scene):
             fail("--model only applies to --solver neural")
         return None
     if solver == "neural":
+        from nnsph.pressure.factory import pressure_model
+
         try:
-            from nnsph.neural.pressure import neural_pressure_model
-        except ImportError:
-            fail("the neural solver is not available in this build")
-        try:
-            return neural_pressure_model(scene, model)
+            return pressure_model(scene, model)
         except ValueError as err:  # ModelFileError, ModelSpecError: readable, no traceback
             fail(str(err))
     fail(f"--solver must be wcsph or neural, got {solver!r}")
@@ -127,18 +125,12 @@ def demo_cmd(
     run_demo(out, frames=frames, console=console)
 
 
-def _register_optional() -> None:
-    """Sub-command modules of later pipeline stages register themselves here."""
-    import importlib
+def _register_commands() -> None:
+    """The sub-command modules of the pipeline stages add their commands to `app`."""
+    from nnsph.cli import data, generate, neural, reproduce, train
 
-    for mod in ("generate", "data", "train", "neural", "reproduce"):
-        try:
-            m = importlib.import_module(f"nnsph.cli.{mod}")
-        except ModuleNotFoundError as err:
-            if err.name != f"nnsph.cli.{mod}":
-                raise
-            continue
-        m.register(app)
+    for module in (generate, data, train, neural, reproduce):
+        module.register(app)
 
 
-_register_optional()
+_register_commands()

@@ -44,17 +44,19 @@ def evaluate_command(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
 ) -> None:
     """Run WCSPH and the neural model from the same state; write metrics.json, plots, video, strips."""
-    from nnsph.neural.evaluate import evaluate
-    from nnsph.nn.modelfile import ModelFileError, ModelSpecError
+    from nnsph.eval.runs import evaluate
+    from nnsph.models.modelfile import ModelFileError, ModelSpecError
+    from nnsph.pressure.factory import pressure_model
 
     console = Console(soft_wrap=True, width=max(Console().width, 100))
     sc = _load_scene(console, scene, set_)
     out = out or Path("eval") / sc.name
     try:
-        report = evaluate(sc, model, out, frames=frames, threads=threads, progress=not quiet, video=video)
+        built = pressure_model(sc, model)
     except (ModelFileError, ModelSpecError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(2) from None
+    report = evaluate(sc, built, out, frames=frames, threads=threads, progress=not quiet, video=video)
     run = report["run"]
     t = Table("metric", "WCSPH", run["solver"], title=f"{sc.name}: WCSPH vs {run['solver']} ({run['n_fluid']} fluid particles)")
     ref, mod = report["reference"], report["model"]
@@ -136,9 +138,9 @@ def bench_command(
     json_path: Annotated[Optional[Path], typer.Option("--json", help="Also write the result as JSON.")] = None,
 ) -> None:
     """Per-operation timings of WCSPH and the neural pressure force (thesis Table 6.1)."""
-    from nnsph.neural.evaluate import bench, write_bench_json
-    from nnsph.neural.mlp import BACKENDS
-    from nnsph.nn.modelfile import ModelFileError, ModelSpecError
+    from nnsph.eval.bench import bench, write_bench_json
+    from nnsph.models.mlp_fused import BACKENDS
+    from nnsph.models.modelfile import ModelFileError, ModelSpecError
 
     console = Console(soft_wrap=True, width=max(Console().width, 110))  # the table needs ~100 columns
     if backend not in BACKENDS:

@@ -52,8 +52,8 @@ def train_command(
     if arch != "mlp":
         raise typer.BadParameter(f"--arch must be mlp or cnn, not {arch!r}")
     from nnsph.data.dataset import DatasetError
-    from nnsph.nn.modelfile import ModelFileError
-    from nnsph.nn.train import TrainConfig, TrainError, read_checkpoint_config, train
+    from nnsph.models.modelfile import ModelFileError
+    from nnsph.train.mlp import TrainConfig, TrainError, read_checkpoint_config, train
 
     console = Console(soft_wrap=True)  # long paths stay copy-pasteable
     overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "l2_lambda": l2,
@@ -89,9 +89,9 @@ def train_command(
 def _train_cnn(dataset, out, epochs, seed, batch_size, lr, width, div_weight, lookahead, resume, threads,
                progress) -> None:
     from nnsph.data.dataset import DatasetError
-    from nnsph.nn.cnn import CNNConfig, read_cnn_checkpoint_config, train_cnn
-    from nnsph.nn.modelfile import ModelFileError
-    from nnsph.nn.train import TrainError
+    from nnsph.train.unet import CNNConfig, read_cnn_checkpoint_config, train_cnn
+    from nnsph.models.modelfile import ModelFileError
+    from nnsph.train.mlp import TrainError
 
     console = Console(soft_wrap=True)
     overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "width": width,

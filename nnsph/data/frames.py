@@ -40,6 +40,7 @@ from nnsph.data.dataset import DatasetError, choose_test_sims, read_metadata
 from nnsph.grid.features import GridWorkspace, flag_grid, rotate_grid, rotate_vectors
 from nnsph.grid.transfer import particles_to_grid
 from nnsph.io.atomic import atomic_path
+from nnsph.sph.params import SPHParams
 
 CHANNELS = ("pressure", "flag", "density", "weight")
 LAYOUT = "frames"
@@ -50,8 +51,6 @@ class FrameGrids:
     and gravity of every rotation of the current state."""
 
     def __init__(self, scene, task, n: int):
-        from nnsph.sph.solver import SPHParams
-
         self.P = SPHParams.from_scene(scene)
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, n=n)
         self.flags = flag_grid(scene.solid_mask())

@@ -31,10 +31,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 import nnsph
 from nnsph.data.dataset import DatasetError, read_metadata, write_metadata, write_shard
+from nnsph.data.frames import CHANNELS, LAYOUT, FrameGrids, write_frame_shard
 from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, active_cells, cell_features_at, flag_grid, \
     rotate_grid, rotate_vectors
+from nnsph.pressure.wcsph import WCSPHPressure
+from nnsph.run import simulate
 from nnsph.scene.config import Scene, SceneError, load_scene, scene_from_dict, scene_to_toml
 from nnsph.scene.generator import random_falling_scene
+from nnsph.scene.seeding import initial_fluid
+from nnsph.simulation import make_simulation
+from nnsph.sph.params import SPHParams
 
 
 class GenerateConfigError(ValueError):
@@ -205,8 +211,6 @@ class FrameFeatures:
     """Per-frame callback: grid features and ground truth of every active cell, all rotations."""
 
     def __init__(self, scene: Scene, task: SimTask, n: int):
-        from nnsph.sph.solver import SPHParams
-
         self.P = SPHParams.from_scene(scene)
         self.scene = scene
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, n=n)
@@ -229,8 +233,6 @@ class FrameFeatures:
     def disturbed(self, sim):
         """The state with every particle displaced by N(0, position_noise^2) cells (kept inside the
         domain, out of solids), WCSPH density, pressure and forces recomputed there."""
-        from nnsph.sph.solver import WCSPHPressure, make_simulation
-
         P = self.P
         x = sim.x + self.rng.normal(0.0, self.task.position_noise * P.dx, sim.x.shape)
         x = np.clip(x, 1e-6, [P.width - 1e-6, P.height - 1e-6])
@@ -265,8 +267,6 @@ class FrameFeatures:
 
 def run_task(task: SimTask, out_dir: str) -> dict:
     """Run one simulation and write its shard atomically; returns the shard's info."""
-    from nnsph.run import simulate
-    from nnsph.sph.solver import initial_fluid
 
     scene = scene_from_dict(tomllib.loads(task.scene_toml), source=task.label)
     if task.samples == "frames":
@@ -287,10 +287,6 @@ def run_task(task: SimTask, out_dir: str) -> dict:
 
 def _run_frame_task(task: SimTask, scene: Scene, out_dir: str) -> dict:
     """`run_task` for whole-frame samples (`nnsph.data.frames`)."""
-    from nnsph.data.frames import FrameGrids, write_frame_shard
-    from nnsph.run import simulate
-    from nnsph.sph.solver import initial_fluid
-
     collect = FrameGrids(scene, task, len(initial_fluid(scene)[0]))
     res = simulate(scene, frames=task.frames, progress=False, on_frame=collect, threads=1)
     arrays = collect.arrays()
@@ -419,7 +415,6 @@ def _metadata(cfg: GenerateConfig, tasks: list[SimTask], infos: list[dict]) -> d
     bad = [i for i in infos if i["status"] != "ok"]
     extra = {}
     if cfg.samples == "frames":
-        from nnsph.data.frames import CHANNELS, LAYOUT
 
         extra = {"layout": LAYOUT, "channels": list(CHANNELS), "feature_order": list(CHANNELS),
                  "grid_shape": list(scene0.shape), "particle_mass": infos[0].get("particle_mass"),

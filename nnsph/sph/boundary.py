@@ -57,8 +57,9 @@ def enforce_collisions(x, v, dt, solid, inv_dx, clipped):
 
     Applied after the velocity update and before the position update. A particle outside
     solids stays outside: if the full move x + v dt would still enter a solid, both
-    components are zeroed. clipped[n] is set to 1 where anything was zeroed.
+    components are zeroed. clipped[n] is set to 1 where anything was zeroed; returns their count.
     """
+    n_hit = 0
     for i in prange(x.shape[0]):
         px = x[i, 0]
         py = x[i, 1]
@@ -78,3 +79,5 @@ def enforce_collisions(x, v, dt, solid, inv_dx, clipped):
         v[i, 0] = vx
         v[i, 1] = vy
         clipped[i] = hit
+        n_hit += hit
+    return n_hit

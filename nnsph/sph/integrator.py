@@ -24,10 +24,12 @@ def drift(x, v, dt):
 
 
 def advance(x, v, f_p, a_visc, inv_m, g, dt, solid, inv_dx, clipped):
-    """One semi-implicit Euler step in place: kick, collision enforcement (4.4.1), drift."""
+    """One semi-implicit Euler step in place: kick, collision enforcement (4.4.1), drift.
+    Returns the number of particles whose velocity the collision enforcement clamped."""
     kick(v, f_p, a_visc, inv_m, g[0], g[1], dt)
-    enforce_collisions(x, v, dt, solid, inv_dx, clipped)
+    n_clipped = enforce_collisions(x, v, dt, solid, inv_dx, clipped)
     drift(x, v, dt)
+    return n_clipped
 
 
 @njit(cache=True)

@@ -32,6 +32,41 @@ class CellGrid:
         return self.ncx * self.ncy
 
 
+@dataclass(frozen=True, eq=False)
+class Neighbours:
+    """Neighbour data of one run: the fluid's cell list (refilled every step by `sort_by_cell`)
+    and the static boundary particles, sorted once by the same grid.
+
+    cell_start [n_cells + 1], cell_of [n], order [n]: the fluid's counting sort; xb [nb, 2]
+    boundary particle positions [length] in cell order, cell_start_b [n_cells + 1] their cells.
+    """
+
+    grid: CellGrid
+    inv: float
+    cell_start: np.ndarray
+    cell_of: np.ndarray
+    order: np.ndarray
+    xb: np.ndarray
+    cell_start_b: np.ndarray
+
+    @staticmethod
+    def build(xb: np.ndarray, width: float, height: float, h: float, n_fluid: int) -> "Neighbours":
+        """Workspace for n_fluid particles on [0, width] x [0, height], boundary particles xb [nb, 2]."""
+        grid = CellGrid.for_domain(width, height, h)
+        inv = 1.0 / grid.size
+        nb = len(xb)
+        cell_of_b, order_b = np.empty(nb, np.int64), np.empty(nb, np.int64)
+        cell_start_b = np.zeros(grid.n_cells + 1, np.int64)
+        sort_by_cell(xb, inv, grid.ncx, grid.ncy, cell_of_b, cell_start_b, order_b)
+        return Neighbours(grid=grid, inv=inv, cell_start=np.zeros(grid.n_cells + 1, np.int64),
+                          cell_of=np.empty(n_fluid, np.int64), order=np.empty(n_fluid, np.int64),
+                          xb=np.ascontiguousarray(xb[order_b]), cell_start_b=cell_start_b)
+
+    def sort(self, x: np.ndarray) -> None:
+        """Counting-sort the fluid x [n, 2] into cells: fills cell_of, cell_start, order."""
+        sort_by_cell(x, self.inv, self.grid.ncx, self.grid.ncy, self.cell_of, self.cell_start, self.order)
+
+
 @njit(inline="always", cache=True)
 def cell_index(px, py, inv, ncx, ncy):
     """Flat cell index of a point, clamped to the grid (escapees are caught by the step checks)."""

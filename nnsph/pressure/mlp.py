@@ -1,8 +1,8 @@
-"""The neural pressure force (thesis 4.4, 4.4.1) and the oracle that replays the ground truth.
+"""The per-cell neural pressure force (thesis 4.4, 4.4.1): grids -> 18 features -> MLP -> forces.
 
-Both are `PressureModel`s plugged into the shared WCSPH step (`nnsph.sph.solver`), which also
-does the collision enforcement of 4.4.1 and, as `fuses_viscosity` is False, the WCSPH
-artificial viscosity from the density filled in here (thesis 8.1: viscosity stays WCSPH).
+A `PressureModel` plugged into the shared step (`nnsph.simulation`), which also does the
+collision enforcement of 4.4.1 and, as `fuses_viscosity` is False, the WCSPH artificial
+viscosity from the density filled in here (thesis 8.1: viscosity stays WCSPH).
 
 Per step, for the fluid in the simulation's (sorted) order, without neighbour lists:
 
@@ -35,31 +35,21 @@ normally the Tait B of the training scenes); a scene whose B differs gets a note
 
 from __future__ import annotations
 
-from importlib import resources
-from pathlib import Path
-
 import numba
 import numpy as np
 from numba import njit, prange
 
 from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, cell_features_at, flag_grid, pseudo_pressure_splat
 from nnsph.grid.transfer import _bilinear, grid_to_particles, splat_weighted, splat_weights
-from nnsph.neural.mlp import FusedMLP, _forward, make_forward
-from nnsph.nn.modelfile import LoadedModel, ModelFileError, ModelSpecError, check_spec, load_model
+from nnsph.models.mlp_fused import FusedMLP, _forward, make_forward
+from nnsph.models.modelfile import LoadedModel, ModelSpecError, check_spec
+from nnsph.pressure.base import PressureModel
 from nnsph.scene.config import Scene
 from nnsph.sph.kernel import SUPPORT
-from nnsph.sph.solver import SPHParams, Timers, WCSPHPressure
+from nnsph.sph.params import SPHParams
+from nnsph.util.timers import OFF, Timers
 
-ORACLE = "oracle"  # --model value that selects `OraclePressure`
-THESIS = "thesis"  # --model preset: the bundled thesis-faithful model (thesis model 3)
-GRID_EOS = "grid_eos"  # --model preset: `nnsph.neural.grid_pressure.GridEOSPressure`
 _QUANTITY_ALIASES = {"p": "pressure", "pressure": "pressure", "flag": "flag"}
-_OFF = Timers()  # disabled timers: sections are no-ops
-
-
-def bundled_model_path() -> Path:
-    """Path of the bundled default model, nnsph/pretrained/model.pt (may not exist)."""
-    return Path(str(resources.files("nnsph") / "pretrained" / "model.pt"))
 
 
 def _parse_feature(name: str) -> tuple[str, int, int]:
@@ -81,37 +71,32 @@ def stiffness_notes(spec: dict, P: SPHParams) -> list[str]:
     return notes
 
 
-class GridModel:
+class GridModel(PressureModel):
     """What the grid-based neural pressure models share: the loaded model, the scene's SPH
     constants and the model's pseudo-pressure stiffness p0 (thesis 4.1.2)."""
 
     name = "neural"
-    fuses_viscosity = False
 
-    def _setup(self, scene: Scene, model: LoadedModel, notes: list[str]) -> SPHParams:
-        P = SPHParams.from_scene(scene)
-        self.notes = notes
+    def _setup(self, scene: Scene, P: SPHParams, model: LoadedModel, notes: list[str]) -> None:
+        PressureModel.__init__(self, str(model.path), notes)
         self.model = model
         self.m, self.rho0, self.gamma = P.m, P.rho0, P.gamma
         self.p0 = float(model.meta["feature_spec"]["p0"])
         self.dx = scene.dx
         self.force_max = float(model.force_max)
         self.n_active = 0  # active cells in the last call
-        self.active_total = 0  # summed over calls (mean = active_total / calls)
-        self.calls = 0
-        return P
 
-    def pseudo_pressure_grid(self, sim, rho_out, p_out) -> np.ndarray:
+    def pseudo_pressure_grid(self, x, timers, rho_out, p_out) -> np.ndarray:
         """Step 1 of the neural pressure force (thesis 4.1.1, 4.1.2), timed as in Table 6.1: the
-        density grid, density and pseudo pressure at the particles (rho_out, p_out), and the
-        pseudo-pressure grid (returned, a view of the workspace's); needs `self.ws`."""
-        with sim.timers.section("density_grid"):
-            self.ws.density(sim.x, self.m)
-        with sim.timers.section("pseudo_pressure_grid"):
-            return self.ws.pressure_from_density(sim.x, self.rho0, self.p0, self.gamma, rho_out, p_out)
+        density grid, density and pseudo pressure at the particles x [n, 2] (rho_out, p_out), and
+        the pseudo-pressure grid (returned, a view of the workspace's); needs `self.ws`."""
+        with timers.section("density_grid"):
+            self.ws.density(x, self.m)
+        with timers.section("pseudo_pressure_grid"):
+            return self.ws.pressure_from_density(x, self.rho0, self.p0, self.gamma, rho_out, p_out)
 
 
-def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
+def check_model_for_scene(meta: dict, scene: Scene, P: SPHParams) -> list[str]:
     """Raise `ModelSpecError` unless the model's feature spec fits `scene`; returns notes.
 
     Must match: cell size, kernel and support, rest density, gamma, and the feature layout
@@ -119,7 +104,6 @@ def check_model_for_scene(meta: dict, scene: Scene) -> list[str]:
     p0 is taken from the model; a different scene stiffness B is only noted. A model trained on
     actual pressures (thesis 5.3) still predicts from pseudo pressures, also noted.
     """
-    P = SPHParams.from_scene(scene)
     check_spec(meta, {"cell_size": scene.dx, "kernel": "cubic_spline", "support": SUPPORT * scene.h,
                       "rest_density": P.rho0, "gamma": P.gamma})
     spec = meta["feature_spec"]
@@ -249,7 +233,7 @@ def neural_pressure_fused(x, dx, h, m0, rho0, p0, gamma, V0, corner, wts, q, scr
 class NeuralPressure(GridModel):
     """Neural `PressureModel` (thesis 4.4): grids -> features -> network -> particle forces.
 
-    backend: "numba" (fused MLP, default) or "torch" (see `nnsph.neural.mlp`); method: grid
+    backend: "numba" (fused MLP, default) or "torch" (see `nnsph.models.mlp_fused`); method: grid
     splat method of `GridWorkspace`. All buffers are sized once for the grid (nx * ny rows);
     per-particle buffers on the first call. Timer sections: density_grid, pseudo_pressure_grid,
     feature_vector, prediction (network + bias removal), interpolation. When none of them is
@@ -259,11 +243,12 @@ class NeuralPressure(GridModel):
 
     SECTIONS = ("density_grid", "pseudo_pressure_grid", "feature_vector", "prediction", "interpolation")
 
-    def __init__(self, scene: Scene, model: LoadedModel, backend: str = "numba", method: str = "scatter"):
+    def __init__(self, scene: Scene, P: SPHParams, model: LoadedModel, backend: str = "numba",
+                 method: str = "scatter"):
         sizes = model.net.sizes
         if (sizes[0], sizes[-1]) != (len(FEATURE_ORDER), 2):
             raise ModelSpecError([("architecture", list(sizes), f"{len(FEATURE_ORDER)} inputs, 2 outputs")])
-        self._setup(scene, model, check_model_for_scene(model.meta, scene))
+        self._setup(scene, P, model, check_model_for_scene(model.meta, scene, P))
         nx, ny = scene.shape
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h, method)
         self.flags = flag_grid(scene.solid_mask())
@@ -285,7 +270,7 @@ class NeuralPressure(GridModel):
         feats = self.ws.cell_features(np.zeros_like(self.ws.p_grid), self.flags)
         return self.mlp.forward(feats, self.pred).copy()
 
-    def cell_forces(self, p_grid: np.ndarray, timers: Timers = _OFF, read: np.ndarray | None = None) -> np.ndarray:
+    def cell_forces(self, p_grid: np.ndarray, timers: Timers = OFF, read: np.ndarray | None = None) -> np.ndarray:
         """Bias-free predicted cell forces (nx, ny, 2) [force] for a pressure grid (nx, ny); a view
         of the workspace's force grid, overwritten by the next call. read: uint8 (nx, ny) mask of
         the cells wanted (default all); the others get zero."""
@@ -320,80 +305,15 @@ class NeuralPressure(GridModel):
             self.bias, self.force_max, self._written, self._n_written, ws.f_grid, rho_out, p_out, f_out)
         self._record(m)
 
-    def __call__(self, sim, rho_out, p_out, f_out, a_out):
-        x, t = sim.x, sim.timers
-        if self.fusable and not any(t.wants(name) for name in self.SECTIONS):
-            self._fused(x, rho_out, p_out, f_out)
+    def __call__(self, x, v, P, out, nbrs=None, timers=OFF):
+        if self.fusable and not any(timers.wants(name) for name in self.SECTIONS):
+            self._fused(x, out.rho, out.p, out.f)
             return
-        p_grid = self.pseudo_pressure_grid(sim, rho_out, p_out)
-        with t.section("feature_vector"):
+        p_grid = self.pseudo_pressure_grid(x, timers, out.rho, out.p)
+        with timers.section("feature_vector"):
             mark_read_cells(x, self.dx, self._read)
-        f_grid = self.cell_forces(p_grid, t, self._read)
-        with t.section("interpolation"):
-            grid_to_particles(f_grid, self.dx, x, f_out)
+        f_grid = self.cell_forces(p_grid, timers, self._read)
+        with timers.section("interpolation"):
+            grid_to_particles(f_grid, self.dx, x, out.f)
 
 
-class OraclePressure:
-    """The exact ground-truth cell forces of the current state, through the neural step 4.
-
-    WCSPH pressure forces (density, pressure and force as `WCSPHPressure`, into a scratch
-    buffer) -> cell forces by reverse bilinear weights (the training targets, 4.1.4) -> bilinear
-    interpolation to the particles. rho_out, p_out are WCSPH's. A perfect network gives this run.
-    """
-
-    name = "oracle"
-    fuses_viscosity = False
-
-    def __init__(self, scene: Scene):
-        self.wcsph = WCSPHPressure(fuse=False)
-        self.ws = GridWorkspace(scene.shape, scene.dx, scene.h)
-        self.dx = scene.dx
-        self.f = np.zeros((0, 2))
-
-    def __call__(self, sim, rho_out, p_out, f_out, a_out):
-        if self.f.shape != f_out.shape:
-            self.f = np.zeros_like(f_out)
-        self.wcsph(sim, rho_out, p_out, self.f, a_out)
-        with sim.timers.section("forces_to_grid"):
-            f_grid = self.ws.forces_to_grid(sim.x, self.f)
-        with sim.timers.section("interpolation"):
-            grid_to_particles(f_grid, self.dx, sim.x, f_out)
-
-
-def neural_pressure_model(scene: Scene, model_dir=None, backend: str = "numba"):
-    """The pressure model for `nnsph simulate --solver neural --model DIR`.
-
-    model_dir: a model folder or model.pt (a per-cell MLP gives `NeuralPressure`, a U-Net
-    `nnsph.neural.cnn.CNNPressure`, one whose meta has "base": "grid_eos" the grid EOS plus the
-    network, `nnsph.neural.grid_pressure.GridEOSResidual`); presets "oracle" (`OraclePressure`),
-    "grid_eos" (the network-free `nnsph.neural.grid_pressure.GridEOSPressure`), "thesis" (the
-    bundled thesis model 3); None for the bundled model (nnsph/pretrained/model.pt). Raises `ModelFileError` (no or bad model file) or
-    `ModelSpecError` (model does not fit the scene), both ValueErrors with a readable message.
-    """
-    if model_dir is not None and str(model_dir) == ORACLE:
-        return OraclePressure(scene)
-    if model_dir is not None and str(model_dir) == GRID_EOS:
-        from nnsph.neural.grid_pressure import GridEOSPressure
-
-        return GridEOSPressure(scene)
-    if model_dir is not None and str(model_dir) == THESIS:
-        model_dir = None  # the bundled model is the thesis's model 3
-    if model_dir is None:
-        model_dir = bundled_model_path()
-        if not model_dir.is_file():
-            raise ModelFileError("no bundled model yet (nnsph/pretrained/ holds no model.pt); "
-                                 "pass --model MODEL_DIR with a trained model folder")
-    model = load_model(model_dir)
-    base = model.meta.get("base")
-    if base is not None and base != GRID_EOS:
-        raise ModelFileError(f"{model.path}: field 'base' is {base!r}; allowed: {GRID_EOS!r} (a network on top of "
-                             "the grid EOS) or absent")
-    if base == GRID_EOS:
-        from nnsph.neural.grid_pressure import GridEOSResidual
-
-        return GridEOSResidual(scene, model, backend)
-    if model.meta.get("architecture", {}).get("type") == "unet":
-        from nnsph.neural.cnn import CNNPressure
-
-        return CNNPressure(scene, model)
-    return NeuralPressure(scene, model, backend)

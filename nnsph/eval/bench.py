@@ -1,10 +1,4 @@
-"""Evaluation and benchmark orchestration for the neural solver (thesis chapter 5, 6.2, Table 6.1).
-
-`evaluate`: WCSPH and the neural model from the same initial state -> both trajectories,
-metrics.json (`nnsph.eval.metrics.evaluate_pair`, its names kept, plus a "run" section),
-per-frame plots, a side-by-side video and a strip pair.
-
-`bench`: per-operation timings of both solvers in one process, as in Table 6.1. WCSPH runs
+"""`nnsph bench`: per-operation timings of both solvers in one process, as in Table 6.1. WCSPH runs
 with the pressure force and the viscosity in separate passes so that "pressure forces" holds
 only the pressure part; its neighbour search (shared step, timer "neighbours") is its
 "neighbour data". The neural pressure force needs no neighbour data; the step still searches
@@ -19,9 +13,17 @@ from pathlib import Path
 
 import numpy as np
 
-from nnsph.io.atomic import save_figure, write_json
+import torch
+
+from nnsph.io.atomic import write_json
+from nnsph.pressure.factory import pressure_model as make_pressure_model
+from nnsph.pressure.wcsph import WCSPHPressure
+from nnsph.run import set_threads
 from nnsph.scene.config import Scene
-from nnsph.sph.solver import SimulationError, SPHParams, Timers, WCSPHPressure, make_simulation
+from nnsph.scene.seeding import initial_fluid
+from nnsph.simulation import SimulationError, make_simulation
+from nnsph.sph.params import SPHParams
+from nnsph.util.timers import Timers
 
 # Thesis Table 6.1 (ms per step, dam break of 5.2, Python process time).
 THESIS_WCSPH = {"density": 0.5047, "pressure": 0.8880, "pressure_forces": 0.8666, "neighbour_data": 1.4749,
@@ -36,96 +38,6 @@ NEURAL_OPS = (("density_grid", "density_grid"), ("pseudo_pressure_grid", "pseudo
               ("feature_vector", "feature_vector"), ("prediction", "prediction"),
               ("interpolation", "interpolation"))
 ORACLE_OPS = WCSPH_OPS + (("forces_to_grid", "forces_to_grid"), ("interpolation", "interpolation"))
-STRIP_EVERY = 40  # thesis Figures 5.3-5.5: every 40th frame
-STRIP_PANELS = 8
-
-
-# ---------------------------------------------------------------- evaluate
-
-
-def plot_series(report: dict, out_dir: Path, labels=("WCSPH", "neural")) -> list[Path]:
-    """kinetic_energy.png, front_position.png, density_error.png: both runs per frame vs time."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    runs = [report["series"]["reference"], report["series"]["model"]]
-    panels = (("kinetic_energy", "kinetic energy [mass length$^2$/s$^2$]", ("kinetic_energy",)),
-              ("front_position", "front position [length]", ("front_position",)),
-              ("density_error", "compression max(rho/rho0 - 1, 0)", ("density_error_mean", "density_error_max")))
-    paths = []
-    for name, ylabel, keys in panels:
-        fig = Figure(figsize=(6.0, 3.6), dpi=100)
-        FigureCanvasAgg(fig)
-        ax = fig.add_subplot()
-        for series, label, color in zip(runs, labels, ("C0", "C3")):
-            t = np.asarray(series["times"], dtype=float)
-            for key, style in zip(keys, ("-", "--")):
-                y = np.asarray([np.nan if v is None else v for v in series[key]], dtype=float)
-                suffix = "" if len(keys) == 1 else f" ({key.rsplit('_', 1)[1]})"
-                ax.plot(t, y, style, color=color, label=label + suffix)
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(ylabel)
-        ax.legend()
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        paths.append(save_figure(fig, out_dir / f"{name}.png"))
-    return paths
-
-
-def evaluate(scene: Scene, model=None, out_dir=Path("eval"), frames: int | None = None, threads: int | None = None,
-             progress: bool = True, video: bool = True, backend: str = "numba") -> dict:
-    """Run WCSPH and the neural model (`model`: folder, "oracle", None for the bundled one, or a
-    `PressureModel` object)
-    from the scene's initial state and write into out_dir:
-
-    wcsph/ and neural/ (scene.toml + trajectory.h5), metrics.json, kinetic_energy.png,
-    front_position.png, density_error.png, strip_pair.png and (video) side_by_side.mp4.
-    Returns the metrics report (as written) with "run": solver names, statuses, steps/s,
-    fluid count, model path, notes and the files written.
-    """
-    from nnsph.eval.metrics import evaluate_pair
-    from nnsph.neural.pressure import neural_pressure_model
-    from nnsph.render import render_side_by_side, render_strip_pair
-    from nnsph.run import simulate, write_run
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    # a PressureModel object is used as given; otherwise load it (fail on a bad model before any run)
-    pressure_model = model if hasattr(model, "fuses_viscosity") else neural_pressure_model(scene, model, backend)
-    ref = simulate(scene, WCSPHPressure(), frames=frames, progress=progress, solver_name="wcsph", threads=threads)
-    files = [write_run(out / "wcsph", scene, ref)]
-    res = simulate(scene, pressure_model, frames=frames, progress=progress, threads=threads)
-    files.append(write_run(out / "neural", scene, res))
-    P = SPHParams.from_scene(scene)
-    report = evaluate_pair(ref.trajectory, res.trajectory, P.rho0, P.h, P.m, solid=scene.solid_mask(),
-                           cell_size=scene.dx)
-    files += plot_series(report, out, labels=("WCSPH", pressure_model.name))
-    n = ref.trajectory.n_frames
-    every = STRIP_EVERY if n > STRIP_EVERY * (STRIP_PANELS - 1) else max(1, math.ceil((n - 1) / (STRIP_PANELS - 1)))
-    files.append(render_strip_pair(ref.trajectory, res.trajectory, out / "strip_pair.png", every=every,
-                                   max_panels=STRIP_PANELS, labels=("WCSPH", pressure_model.name)))
-    if video:
-        files.append(render_side_by_side(ref.trajectory, res.trajectory, out / "side_by_side.mp4",
-                                         labels=("WCSPH", pressure_model.name), fps=scene.time.fps,
-                                         progress=progress))
-    files.append(out / "metrics.json")
-    report["run"] = {
-        "scene": scene.name,
-        "model": "oracle" if pressure_model.name == "oracle" else str(pressure_model.model.path),
-        "solver": pressure_model.name,
-        "n_fluid": int(ref.trajectory.fluid.sum()),
-        "notes": list(getattr(pressure_model, "notes", [])),
-        "reference": {"status": ref.status, "steps": ref.steps, "steps_per_s": ref.steps_per_s,
-                      "n_clipped": ref.n_clipped},
-        "model_run": {"status": res.status, "steps": res.steps, "steps_per_s": res.steps_per_s,
-                      "n_clipped": res.n_clipped},
-        "files": [str(p) for p in files],
-    }
-    write_json(out / "metrics.json", report)
-    return report
-
-
-# ---------------------------------------------------------------- bench
 
 
 WHOLE = frozenset({"neighbours", "pressure_model"})  # timer sections of the whole-call runs
@@ -211,12 +123,6 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     {...}, "status": {...}}. Torch runs on one thread (its spinning pool would otherwise
     compete with Numba's).
     """
-    import torch
-
-    from nnsph.neural.pressure import neural_pressure_model
-    from nnsph.run import set_threads
-    from nnsph.sph.solver import initial_fluid
-
     n_fluid = len(initial_fluid(scene)[0])
     n_threads = set_threads(threads, n_fluid)
     torch_threads = torch.get_num_threads()
@@ -228,11 +134,11 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     steps = max(total - warmup, 1) if steps is None else steps
     whole_run = warmup + steps >= total
     try:
-        pressure_model = neural_pressure_model(scene, model, backend)
+        pressure_model = make_pressure_model(scene, model, backend)
         runs = _interleaved_runs(scene, {"wcsph": (WCSPHPressure(fuse=False), None),
                                          "neural": (pressure_model, None),
                                          "wcsph_whole": (WCSPHPressure(fuse=False), WHOLE),
-                                         "neural_whole": (neural_pressure_model(scene, model, backend), WHOLE)},
+                                         "neural_whole": (make_pressure_model(scene, model, backend), WHOLE)},
                                  steps, warmup, chunk, clock, whole_run, progress)
     finally:
         torch.set_num_threads(torch_threads)
@@ -244,13 +150,12 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     ops_sum = {"wcsph": sum(wcsph.values()), "neural": sum(neural.values())}
     wcsph["overall"] = wc_whole.get("neighbours", 0.0) + wc_whole.get("pressure_model", 0.0)
     neural["overall"] = nn_whole.get("pressure_model", 0.0)
-    calls = getattr(pressure_model, "calls", 0)
     return {
         "scene": scene.name, "n_fluid": n_fluid, "grid": list(scene.shape), "threads": n_threads, "clock": clock,
         "backend": backend if pressure_model.name == "neural" else None, "solver": pressure_model.name,
         "steps": {"wcsph": wc_steps, "neural": nn_steps}, "warmup": warmup,
         "window": "whole run" if whole_run else f"steps {warmup}-{warmup + steps} of {total}",
-        "active_cells_mean": pressure_model.active_total / calls if calls else None,
+        "active_cells_mean": pressure_model.cells_per_call,
         "wcsph": wcsph, "neural": neural, "ops_sum": ops_sum,
         "shared": {"wcsph": {"viscosity": wc_ms.get("viscosity", 0.0), "integration": wc_ms.get("integration", 0.0)},
                    "neural": {"viscosity": nn_ms.get("viscosity", 0.0),

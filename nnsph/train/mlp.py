@@ -1,4 +1,4 @@
-"""Training loop for the per-cell pressure-force network (thesis 4.3, chapter 5).
+"""Training of the per-cell pressure-force network (thesis 4.3, chapter 5): cost and loop.
 
 Writes into MODEL_DIR: ``checkpoint.pt`` (every epoch, atomic), ``history.csv``, TensorBoard
 logs in ``tb/``, and at the end ``model.pt`` and ``cost.png``. Reported costs are C0 per
@@ -11,6 +11,7 @@ import csv
 import io
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -31,9 +32,9 @@ from nnsph.data.dataset import (
     split_by_simulation,
 )
 from nnsph.io.atomic import torch_save, write_text
-from nnsph.nn.model import DEFAULT_HIDDEN, MLP, c0_sum, cost_grad_, xavier_init_
-from nnsph.nn.modelfile import save_model, spec_from_metadata
-from nnsph.nn.plots import plot_cost
+from nnsph.models.mlp import DEFAULT_HIDDEN, MLP, xavier_init_
+from nnsph.models.modelfile import save_model, spec_from_metadata
+from nnsph.train.plots import plot_cost
 
 CHECKPOINT_NAME = "checkpoint.pt"
 CHECKPOINT_FORMAT = "nnsph-checkpoint"
@@ -41,6 +42,47 @@ HISTORY_NAME = "history.csv"
 HISTORY_COLUMNS = ("epoch", "train_cost", "test_cost", "seconds", "train_seconds", "samples_per_s")
 _REPORT_EVERY = 50  # batches between progress-bar updates (Rich redraws are not free)
 _EVAL_CHUNK = 4096  # activations stay in L2 cache: ~2x faster than 64k chunks
+
+
+def c0_sum(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Sum over samples of C0 = |y - y_p|^2 / 2, accumulated in float64 (scalar)."""
+    return 0.5 * (pred - target).square().sum(dtype=torch.float64)
+
+
+def l2_term(net: MLP, l2_lambda: float, n_train: int) -> torch.Tensor:
+    """lambda / (2 n) * sum of squared weights (biases excluded), n = training-set size."""
+    return l2_lambda / (2.0 * n_train) * sum(linear.weight.square().sum() for linear in net.linears)
+
+
+def cost(net: MLP, x: torch.Tensor, y: torch.Tensor, l2_lambda: float, n_train: int) -> torch.Tensor:
+    """Thesis cost C = C0 (mean over the batch) + L2 term; differentiable reference for `cost_grad_`."""
+    pred = net(x)
+    return 0.5 * (pred - y).square().sum() / x.shape[0] + l2_term(net, l2_lambda, n_train)
+
+
+def cost_grad_(net: MLP, x: torch.Tensor, y: torch.Tensor, grads: Sequence[torch.Tensor]) -> None:
+    """Write d(C0 batch mean)/d(parameter) into ``grads`` (weight, bias per layer, in order).
+
+    Hand-written backpropagation: for this tiny network autograd's per-node bookkeeping costs
+    more than the arithmetic, and writing straight into preallocated (flat) buffers lets a
+    single fused Adam step update every parameter. The L2 gradient (lambda / n) w is added by
+    the caller. Must be called under ``torch.no_grad()``.
+    """
+    linears = net.linears
+    acts = [x]
+    h = x
+    for k, linear in enumerate(linears):
+        h = torch.addmm(linear.bias, h, linear.weight.t())
+        if k < len(linears) - 1:
+            h = torch.tanh(h)
+        acts.append(h)
+    d = (h - y).mul_(1.0 / x.shape[0])  # dC0/d(output)
+    for k in range(len(linears) - 1, -1, -1):
+        torch.mm(d.t(), acts[k], out=grads[2 * k])
+        torch.sum(d, dim=0, out=grads[2 * k + 1])
+        if k > 0:
+            # tanh'(a) = 1 - tanh(a)^2, from the stored activation in one kernel.
+            d = torch.ops.aten.tanh_backward(torch.mm(d, linears[k].weight), acts[k])
 
 
 class TrainError(RuntimeError):

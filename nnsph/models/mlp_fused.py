@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from nnsph.nn.model import MLP
+from nnsph.models.mlp import MLP
 
 BLOCK = 128  # rows per block: a multiple of the vector loop's 32-row stride, 2 x 10 KiB activations
 VEC = 32  # rows per stride of the vectorised loops (8 lanes x 4 interleaved); a short block is rounded up to it

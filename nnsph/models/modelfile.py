@@ -10,10 +10,11 @@ File content (``torch.save`` of a dict of tensors and JSON values)::
                                gamma, feature_order},
               "training": {...}, "dataset_hash": str, "nnsph_version": str, ...}}
 
-The whole-field U-Net (`nnsph.nn.cnn`) uses the same file with ``"architecture": {"type":
+The whole-field U-Net (`nnsph.models.unet`) uses the same file with ``"architecture": {"type":
 "unet", "c_in", "c_out", "width", "levels", "activation": "silu", "parameters"}`` and
 ``"normalization": {"channel_divisors": [C floats], "force_max": float}``; its feature_order
-is the channel list of `nnsph.data.frames.CHANNELS`.
+is the channel list of `nnsph.data.frames.CHANNELS`. `ARCHITECTURES` maps each architecture
+type to the loader that rebuilds its network.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ import numpy as np
 import torch
 
 from nnsph.io.atomic import torch_save
-from nnsph.nn.model import MLP
+from nnsph.models.mlp import MLP
+from nnsph.models.unet import UNet
 from nnsph.sph.kernel import SUPPORT
 
 FORMAT = "nnsph-model"
@@ -112,7 +114,7 @@ def save_model(path, model: MLP, meta: dict) -> Path:
     """
     path = _resolve(path, saving=True)
     norm = meta.get("normalization", {})
-    if hasattr(model, "spec"):  # the whole-field U-Net (nnsph.nn.cnn)
+    if isinstance(model, UNet):
         n_in, key, arch = model.c_in, "channel_divisors", model.spec()
     else:
         n_in, key, arch = model.sizes[0], "feature_divisors", {"type": "mlp", "layers": list(model.sizes),
@@ -157,8 +159,13 @@ def load_model(path) -> LoadedModel:
     if not isinstance(meta, dict) or not isinstance(state, dict):
         raise ModelFileError(f"{path}: model file lacks 'meta' or 'state_dict'")
     arch = meta.get("architecture") or {}
-    if arch.get("type") == "unet":
-        return _load_unet(path, meta, state, arch)
+    loader = ARCHITECTURES.get(arch.get("type"))
+    if loader is None:
+        raise ModelFileError(f"{path}: unsupported architecture {arch!r}; known types: {', '.join(ARCHITECTURES)}")
+    return loader(path, meta, state, arch)
+
+
+def _load_mlp(path: Path, meta: dict, state: dict, arch: dict) -> LoadedModel:
     layers = arch.get("layers")
     known = (arch.get("type"), arch.get("activation")) == ("mlp", "tanh")
     if not known or not isinstance(layers, list) or len(layers) < 2:
@@ -178,8 +185,6 @@ def load_model(path) -> LoadedModel:
 
 
 def _load_unet(path: Path, meta: dict, state: dict, arch: dict) -> LoadedModel:
-    from nnsph.nn.cnn import UNet
-
     try:
         net = UNet(arch["c_in"], arch["c_out"], arch["width"], arch["levels"])
         net.load_state_dict(state)
@@ -191,6 +196,9 @@ def _load_unet(path: Path, meta: dict, state: dict, arch: dict) -> LoadedModel:
         raise ModelFileError(f"{path}: normalization bounds do not match the {net.c_in} input channels")
     net.eval().requires_grad_(False)
     return LoadedModel(net=net, meta=meta, path=path, input_divisors=divisors, force_max=force_max)
+
+
+ARCHITECTURES = {"mlp": _load_mlp, "unet": _load_unet}  # architecture type -> loader
 
 
 def _same(a: Any, b: Any) -> bool:

@@ -1,6 +1,6 @@
-"""The whole-field neural pressure force (issue 8): the U-Net of `nnsph.nn.cnn` in the time step.
+"""The whole-field neural pressure force (thesis 8.2): the U-Net of `nnsph.models.unet` in the time step.
 
-A `PressureModel` like `nnsph.neural.pressure.NeuralPressure`, so `nnsph simulate / evaluate /
+A `PressureModel` like `nnsph.pressure.mlp.NeuralPressure`, so `nnsph simulate / evaluate /
 bench --model DIR` drive it unchanged. Per step, for the fluid in the simulation's order:
 
 1. density grid and pseudo-pressure grid, as the per-cell model (`GridWorkspace`, thesis 4.1);
@@ -23,17 +23,17 @@ import torch
 from nnsph.data.frames import CHANNELS
 from nnsph.grid.features import GridWorkspace, flag_grid
 from nnsph.grid.transfer import grid_to_particles, particles_to_grid
-from nnsph.nn.cnn import active_mask
-from nnsph.neural.pressure import GridModel, stiffness_notes
-from nnsph.nn.modelfile import LoadedModel, ModelSpecError, check_spec
+from nnsph.models.modelfile import LoadedModel, ModelSpecError, check_spec
+from nnsph.models.unet import active_mask
+from nnsph.pressure.mlp import GridModel, stiffness_notes
 from nnsph.scene.config import Scene
 from nnsph.sph.kernel import SUPPORT
-from nnsph.sph.solver import SPHParams
+from nnsph.sph.params import SPHParams
+from nnsph.util.timers import OFF
 
 
-def check_cnn_for_scene(meta: dict, scene: Scene) -> list[str]:
+def check_cnn_for_scene(meta: dict, scene: Scene, P: SPHParams) -> list[str]:
     """Raise `ModelSpecError` unless the U-Net's spec fits `scene` (any grid size fits); notes."""
-    P = SPHParams.from_scene(scene)
     check_spec(meta, {"cell_size": scene.dx, "kernel": "cubic_spline", "support": SUPPORT * scene.h,
                       "rest_density": P.rho0, "gamma": P.gamma, "feature_order": list(CHANNELS)})
     notes = stiffness_notes(meta["feature_spec"], P)
@@ -48,11 +48,11 @@ class CNNPressure(GridModel):
 
     name = "cnn"
 
-    def __init__(self, scene: Scene, model: LoadedModel):
+    def __init__(self, scene: Scene, P: SPHParams, model: LoadedModel):
         if getattr(model.net, "c_in", None) != len(CHANNELS):
             raise ModelSpecError([("architecture", model.meta.get("architecture"), f"U-Net with {len(CHANNELS)} "
                                                                                    "input channels")])
-        self._setup(scene, model, check_cnn_for_scene(model.meta, scene))
+        self._setup(scene, P, model, check_cnn_for_scene(model.meta, scene, P))
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h)
         self.inp = torch.zeros((1, len(CHANNELS), *scene.shape), dtype=torch.float32)
         self.inp[0, 1] = torch.from_numpy(flag_grid(scene.solid_mask()))
@@ -73,9 +73,9 @@ class CNNPressure(GridModel):
         f *= self.force_max
         return f
 
-    def __call__(self, sim, rho_out, p_out, f_out, a_out):
-        ws, x, t = self.ws, sim.x, sim.timers
-        p_grid = self.pseudo_pressure_grid(sim, rho_out, p_out)
+    def __call__(self, x, v, P, out, nbrs=None, timers=OFF):
+        ws, t = self.ws, timers
+        p_grid = self.pseudo_pressure_grid(x, t, out.rho, out.p)
         with t.section("feature_vector"):
             if self.ones.shape[0] != x.shape[0]:
                 self.ones = np.ones(x.shape[0])
@@ -88,4 +88,4 @@ class CNNPressure(GridModel):
         with t.section("prediction"):
             f_grid = self.cell_forces(self.inp)
         with t.section("interpolation"):
-            grid_to_particles(f_grid, self.dx, x, f_out)
+            grid_to_particles(f_grid, self.dx, x, out.f)

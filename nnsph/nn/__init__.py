@@ -1,1 +1,0 @@
-"""Per-cell pressure-force network: model, training loop, model files and cost plots."""

@@ -1,0 +1,55 @@
+"""Pressure models by name: the presets and model files that `--model` accepts."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from nnsph.models.modelfile import ModelFileError, load_model
+from nnsph.pressure.base import PressureModel
+from nnsph.pressure.grid_eos import GRID_EOS, GridEOSPressure
+from nnsph.pressure.mlp import NeuralPressure
+from nnsph.pressure.oracle import ORACLE, OraclePressure
+from nnsph.pressure.unet import CNNPressure
+from nnsph.pressure.wcsph import WCSPHPressure
+from nnsph.scene.config import Scene
+from nnsph.sph.params import SPHParams
+
+WCSPH = "wcsph"    # the reference solver
+THESIS = "thesis"  # the bundled thesis-faithful per-cell model (thesis model 3)
+PRESETS = (ORACLE, GRID_EOS, THESIS)
+
+
+def bundled_model_path() -> Path:
+    """Path of the bundled default model, nnsph/pretrained/model.pt (may not exist)."""
+    return Path(str(resources.files("nnsph") / "pretrained" / "model.pt"))
+
+
+def pressure_model(scene: Scene, model: str | Path | None = None, backend: str = "numba",
+                   params: SPHParams | None = None) -> PressureModel:
+    """The pressure model `--model` names, built for `scene`.
+
+    model: a model folder or model.pt (its architecture type picks the class: a per-cell MLP
+    runs as `NeuralPressure`, a U-Net as `CNNPressure`); a preset: "oracle" (`OraclePressure`),
+    "grid_eos" (the network-free `GridEOSPressure`), "thesis" (the bundled thesis model 3),
+    "wcsph" (`WCSPHPressure`); None for the bundled model (nnsph/pretrained/model.pt).
+    backend: MLP forward pass, "numba" or "torch". Raises `ModelFileError` (no or bad model
+    file) or `ModelSpecError` (the model does not fit the scene), both ValueErrors with a
+    readable message.
+    """
+    P = params or SPHParams.from_scene(scene)
+    name = None if model is None else str(model)
+    if name == WCSPH:
+        return WCSPHPressure()
+    if name == ORACLE:
+        return OraclePressure(scene)
+    if name == GRID_EOS:
+        return GridEOSPressure(scene, P)
+    path = bundled_model_path() if name in (None, THESIS) else Path(name)
+    if name in (None, THESIS) and not path.is_file():
+        raise ModelFileError("no bundled model (nnsph/pretrained/ holds no model.pt); "
+                             "pass --model MODEL_DIR with a trained model folder")
+    loaded = load_model(path)
+    if loaded.meta["architecture"]["type"] == "unet":  # load_model admits "mlp" and "unet"
+        return CNNPressure(scene, P, loaded)
+    return NeuralPressure(scene, P, loaded, backend)

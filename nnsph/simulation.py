@@ -1,0 +1,168 @@
+"""The shared time step: one run's state, and the step every solver runs with its pressure model
+injected (`nnsph.pressure.base.PressureModel`).
+
+A step is: neighbour search -> pressure model (density, pressure, pressure force) ->
+artificial viscosity -> semi-implicit Euler with collision enforcement -> health checks.
+WCSPH and every learned model run this same step; a comparison differs only in the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nnsph.pressure.base import Forces, PressureModel
+from nnsph.pressure.wcsph import WCSPHPressure
+from nnsph.scene.config import Scene
+from nnsph.scene.seeding import initial_fluid
+from nnsph.sph.boundary import boundary_particles
+from nnsph.sph.forces import viscosity
+from nnsph.sph.integrator import advance, health
+from nnsph.sph.neighbours import Neighbours, gather_int, gather_rows
+from nnsph.sph.params import SPHParams
+from nnsph.util.timers import Timers
+
+
+class SimulationError(RuntimeError):
+    """A run stopped by a failed health check; `.step` and `.check` say where and which."""
+
+    def __init__(self, message: str, step: int, check: str):
+        super().__init__(message)
+        self.step, self.check = step, check
+
+
+@dataclass
+class Simulation:
+    """Mutable state of one run. Fluid arrays are kept sorted by search cell; `ids` maps
+    sorted slots back to the particle's original index (the order in the output files).
+
+    `forces` holds the pressure model's outputs for the current state after `prepare`;
+    `n_clipped` counts particle-steps where collision enforcement clamped a velocity.
+    """
+
+    scene: Scene
+    params: SPHParams
+    pressure_model: PressureModel
+    x: np.ndarray            # [n, 2] fluid positions (sorted)
+    v: np.ndarray            # [n, 2]
+    ids: np.ndarray          # [n] original index of each sorted slot
+    solid: np.ndarray        # [nx, ny] bool
+    nbrs: Neighbours
+    forces: Forces
+    t: float = 0.0
+    step_count: int = 0
+    n_clipped: int = 0
+    timers: Timers = field(default_factory=Timers)
+    # per-step buffers, allocated once
+    _x2: np.ndarray = None
+    _v2: np.ndarray = None
+    _ids2: np.ndarray = None
+    _clipped: np.ndarray = None
+
+    @property
+    def n_fluid(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def xb(self) -> np.ndarray:
+        """[nb, 2] boundary particles (sorted by search cell)."""
+        return self.nbrs.xb
+
+    @property
+    def rho(self) -> np.ndarray:
+        return self.forces.rho
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.forces.p
+
+    @property
+    def f_p(self) -> np.ndarray:
+        return self.forces.f
+
+    @property
+    def a_visc(self) -> np.ndarray:
+        return self.forces.a_visc
+
+    # ------------------------------------------------------------------ step
+    def neighbour_search(self) -> None:
+        """Counting-sort the fluid into search cells and permute the state arrays to match."""
+        nb = self.nbrs
+        nb.sort(self.x)
+        gather_rows(self.x, nb.order, self._x2)
+        gather_rows(self.v, nb.order, self._v2)
+        gather_int(self.ids, nb.order, self._ids2)
+        self.x, self._x2 = self._x2, self.x
+        self.v, self._v2 = self._v2, self.v
+        self.ids, self._ids2 = self._ids2, self.ids
+
+    def compute_forces(self) -> None:
+        """Pressure model + viscosity for the current state (fills `forces`)."""
+        P, nb, model, out = self.params, self.nbrs, self.pressure_model, self.forces
+        with self.timers.section("pressure_model"):  # the whole call, for Timers(only=...) runs
+            model(self.x, self.v, P, out, nb if model.needs_neighbours else None, self.timers)
+        if model.fuses_viscosity:
+            return
+        with self.timers.section("viscosity"):
+            viscosity(self.x, self.v, out.rho, nb.cell_start, nb.xb, nb.cell_start_b, nb.inv,
+                      nb.grid.ncx, nb.grid.ncy, P.m, P.mb, P.h, P.alpha, P.c0, P.no_slip, out.a_visc)
+
+    def integrate(self) -> None:
+        """Semi-implicit Euler with collision enforcement from the current forces; counts clamps."""
+        P = self.params
+        with self.timers.section("integration"):
+            self.n_clipped += advance(self.x, self.v, self.forces.f, self.forces.a_visc, 1.0 / P.m, P.gravity,
+                                      P.dt, self.solid, 1.0 / P.dx, self._clipped)
+        self.t += P.dt
+        self.step_count += 1
+        self.timers.steps += 1
+
+    def check(self) -> None:
+        """Stop with a diagnostic on NaN, a CFL violation or a particle outside the domain."""
+        P = self.params
+        n_nan, vmax, n_out, first = health(self.x, self.v, P.width, P.height)
+        where = f"at step {self.step_count} (t = {self.t:.4f} s)"
+        if n_nan:
+            raise SimulationError(f"NaN check failed {where}: {n_nan} particle(s) have NaN position or "
+                                  f"velocity (first: particle {int(self.ids[first])})", self.step_count, "nan")
+        if vmax > P.max_speed:
+            raise SimulationError(f"CFL check failed {where}: max speed {vmax:.3g} exceeds cfl h / dt = "
+                                  f"{P.max_speed:.3g}; reduce dt or check the scene", self.step_count, "cfl")
+        if n_out:
+            raise SimulationError(f"domain check failed {where}: {n_out} particle(s) left the domain "
+                                  f"(first: particle {int(self.ids[first])})", self.step_count, "escaped")
+
+    def prepare(self) -> None:
+        """Neighbour search and forces for the current state (what a recorded frame shows)."""
+        with self.timers.section("neighbours"):
+            self.neighbour_search()
+        self.compute_forces()
+
+    def step(self) -> None:
+        """Advance one time step dt (prepare, then integrate, then check)."""
+        self.prepare()
+        self.integrate()
+        self.check()
+
+    # ------------------------------------------------------------------ output order
+    def unsorted(self, a: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write sorted per-particle array `a` into `out` in original particle order."""
+        out[self.ids] = a
+        return out
+
+
+def make_simulation(scene: Scene, pressure_model: PressureModel | None = None,
+                    x0: np.ndarray | None = None, v0: np.ndarray | None = None,
+                    timers: Timers | None = None, params: SPHParams | None = None) -> Simulation:
+    """Build a ready-to-step simulation (WCSPH pressure unless another model is given)."""
+    P = params or SPHParams.from_scene(scene)
+    x, v = initial_fluid(scene) if x0 is None else (np.array(x0, np.float64), np.array(v0, np.float64))
+    solid = scene.solid_mask()
+    n = len(x)
+    nbrs = Neighbours.build(boundary_particles(solid, P.dx), P.width, P.height, P.h, n)
+    return Simulation(
+        scene=scene, params=P, pressure_model=pressure_model or WCSPHPressure(), x=x, v=v,
+        ids=np.arange(n, dtype=np.int64), solid=solid, nbrs=nbrs, forces=Forces.empty(n), timers=timers or Timers(),
+        _x2=np.empty((n, 2)), _v2=np.empty((n, 2)), _ids2=np.empty(n, np.int64), _clipped=np.zeros(n, np.int8),
+    )

@@ -1,0 +1,1 @@
+"""Small utilities shared across the pipeline stages (timers)."""
