@@ -1,4 +1,4 @@
-"""Whole-field U-Net (issue 8): whole-frame samples, the network, its cost, training and use."""
+"""Whole-field U-Net (thesis 8.2): whole-frame samples, the network, its cost, training and use."""
 
 import numpy as np
 import pytest
@@ -11,7 +11,7 @@ from nnsph.data.frames import CHANNELS, FrameGrids, load_frames
 from nnsph.data.generate import GenerateConfig, SimTask, generate
 from nnsph.grid.features import rotate_grid, rotate_vectors
 from nnsph.models.unet import UNet, active_mask
-from nnsph.train.unet import CNNConfig, cnn_cost, divergence, train_cnn
+from nnsph.train.unet import CNNConfig, cnn_cost, divergence, train as train_cnn
 from nnsph.models.modelfile import ModelSpecError, load_model
 from nnsph.pressure.unet import CNNPressure
 from nnsph.pressure.factory import pressure_model
@@ -160,9 +160,12 @@ def test_train_cli_cnn_on_a_cell_dataset_is_a_clear_error(tmp_path):
                   np.zeros(10, np.int64), np.arange(10), spec)
     r = runner.invoke(app, ["train", str(tmp_path / "cells"), "--out", str(tmp_path / "m"), "--arch", "cnn",
                             "--no-progress"])
-    assert r.exit_code == 1 and "--samples frames" in r.output
+    assert r.exit_code == 2 and "--samples frames" in r.output
     r = runner.invoke(app, ["train", str(tmp_path / "cells"), "--out", str(tmp_path / "m"), "--arch", "rnn"])
-    assert r.exit_code != 0
+    assert r.exit_code == 2 and "unknown architecture 'rnn'" in r.output and "unet (cnn)" in r.output
+    r = runner.invoke(app, ["train", str(tmp_path / "cells"), "--out", str(tmp_path / "m"), "--arch", "cnn",
+                            "--l2", "0.1"])
+    assert r.exit_code == 2 and "--l2 does not apply to --arch unet" in r.output
 
 
 def test_generate_cli_samples_option(tmp_path):
@@ -179,7 +182,25 @@ def test_cnn_training_resumes_with_more_epochs(frames_dir, tmp_path):
     r = runner.invoke(app, ["train", str(frames_dir), "--out", str(out), "--arch", "cnn", "--resume", "--epochs", "2",
                             "--no-progress"])
     assert r.exit_code == 0, r.output
-    hist = (out / "history.json").read_text()
-    assert hist.count('"epoch"') == 2 and "(1 this run)" in r.output
+    hist = (out / "history.csv").read_text().splitlines()
+    assert len(hist) == 3 and hist[0].startswith("epoch,train_cost,test_cost,train_force") and "(1 this run)" in r.output
     r = runner.invoke(app, args + ["--epochs", "3"])  # no --resume over an existing checkpoint
-    assert r.exit_code == 1 and "--resume" in r.output
+    assert r.exit_code == 2 and "--resume" in r.output
+    # --arch left out on --resume: the checkpoint's; another architecture is refused
+    r = runner.invoke(app, ["train", str(frames_dir), "--out", str(out), "--resume", "--epochs", "2", "--no-progress"])
+    assert r.exit_code == 0 and "trained unet" in r.output, r.output
+    r = runner.invoke(app, ["train", str(frames_dir), "--out", str(out), "--arch", "mlp", "--resume", "--no-progress"])
+    assert r.exit_code == 2 and "checkpoint of a 'unet' run" in r.output
+
+
+def test_cnn_resume_equals_uninterrupted(frames_dir, tmp_path):
+    cfg = CNNConfig(epochs=2, batch_size=4, width=4, levels=2)
+    full = train_cnn(frames_dir, tmp_path / "full", cfg, show_progress=False, tensorboard=False, threads=1)
+    train_cnn(frames_dir, tmp_path / "split", CNNConfig(epochs=1, batch_size=4, width=4, levels=2),
+              show_progress=False, tensorboard=False, threads=1)
+    resumed = train_cnn(frames_dir, tmp_path / "split", cfg, resume=True, show_progress=False, tensorboard=False,
+                        threads=1)
+    assert resumed.epochs_this_run == 1
+    a, b = load_model(tmp_path / "full").net.state_dict(), load_model(tmp_path / "split").net.state_dict()
+    assert [r["train_cost"] for r in full.history][1] == resumed.history[1]["train_cost"]
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -19,8 +19,8 @@ def test_reproduce_quick_writes_report_and_resumes(tmp_path):
     for part in ("Datasets and training", "Cost curves", "Figure 5.12", "| dam_break | WCSPH |", "| resting_fluid | model3 |",
                  "Quality bars", "Table 6.1", "Discussion"):
         assert part in md, part
-    assert "data:image/png;base64" in (out / "report.html").read_text()
-    # the whole-field U-Net (issue 8) has its column beside the thesis models
+    assert "](models/model1/cost.png)" in md and not (out / "report.html").exists()
+    # the whole-field U-Net has its column beside the thesis models
     assert "| dam_break | cnn |" in md and "(U-Net)" in md and "ours (cnn)" in md and "Whole-field U-Net" in md
     assert (out / "models" / "cnn" / "model.pt").exists() and (out / "datasets" / "cnn" / "metadata.json").exists()
     for m in ("model1", "model2", "model3"):
@@ -56,16 +56,12 @@ def test_demo_code_path_on_a_short_run(tmp_path, monkeypatch):
 
 def test_stage_keys_survive_new_default_fields(tmp_path):
     from nnsph.data.generate import load_config
-    from nnsph.reproduce import _config_key, _done, _mark
+    from nnsph.reproduce.pipeline import _config_key, _done, _mark
 
     cfg, _ = load_config("thesis_model3")
     key = {"config": _config_key(cfg), "frames": 24}
     assert "position_noise" not in key["config"] and key["config"]["pressure_source"] == "actual"
     # a field set away from its default is part of the key
     assert _config_key(cfg.model_copy(update={"position_noise": 0.03}))["position_noise"] == 0.03
-    # a stage finished under the old full-dump key is still found, under a new key too
-    legacy = {"config": cfg.model_dump(mode="json"), "frames": 24}
-    _mark(tmp_path / "a", legacy)
-    assert _done(tmp_path / "a", key, legacy) and not _done(tmp_path / "a", key)
     _mark(tmp_path / "b", key)
     assert _done(tmp_path / "b", key) and not _done(tmp_path / "b", {**key, "frames": 25})

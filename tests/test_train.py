@@ -2,6 +2,7 @@
 
 import csv
 import math
+import re
 
 import numpy as np
 import pytest
@@ -13,10 +14,10 @@ from nnsph.cli.train import register
 from nnsph.data.dataset import dataset_hash, write_dataset
 from nnsph.grid.features import FEATURE_ORDER
 from nnsph.models.mlp import MLP, xavier_init_
-from nnsph.train.mlp import cost, cost_grad_, l2_term
 from nnsph.models.modelfile import load_model
+from nnsph.train.loop import NoCheckpointError, TrainError, TrainingDiverged
+from nnsph.train.mlp import FlatAdam, TrainConfig, cost, cost_grad_, l2_term, mean_c0, train, train_epoch
 from nnsph.train.plots import gaussian_smooth
-from nnsph.train.mlp import FlatAdam, TrainConfig, TrainError, mean_c0, train, train_epoch
 
 SPEC = {"cell_size": 1.0, "kernel": "cubic_spline", "pressure_source": "pseudo",
         "rest_density": 1000.0, "p0": 1000.0, "gamma": 7.0, "feature_order": FEATURE_ORDER}
@@ -206,6 +207,26 @@ def test_resume_guards(dataset, tmp_path):
     other = make_dataset(tmp_path / "other", seed=1)
     with pytest.raises(TrainError, match="different dataset"):
         train(other, out, FAST, resume=True, show_progress=False, tensorboard=False)
+    with pytest.raises(NoCheckpointError, match="no checkpoint.pt to resume"):
+        train(dataset, tmp_path / "fresh", FAST, resume=True, show_progress=False, tensorboard=False)
+    assert not (tmp_path / "fresh").exists()
+    started = train(dataset, tmp_path / "fresh", FAST, or_start=True, show_progress=False, tensorboard=False)
+    assert started.epochs_this_run == 2
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(TrainError, match="which is a file"):
+        train(dataset, tmp_path / "afile" / "m", FAST, show_progress=False, tensorboard=False)
+
+
+def test_non_finite_cost_stops_and_keeps_the_last_good_epoch(dataset, tmp_path, monkeypatch):
+    import nnsph.train.mlp as mlp
+
+    out = tmp_path / "m"
+    train(dataset, out, FAST, show_progress=False, tensorboard=False)
+    monkeypatch.setattr(mlp.MLPTrainer, "evaluate", lambda self: {"train_cost": math.nan, "test_cost": math.nan})
+    with pytest.raises(TrainingDiverged, match="epoch 3: the training cost is nan; checkpoint.pt keeps epoch 2"):
+        train(dataset, out, TrainConfig(hidden=(12, 12), epochs=3, batch_size=100), resume=True,
+              show_progress=False, tensorboard=False)
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["history"][-1]["epoch"] == 2
 
 
 def test_single_simulation_has_no_test_cost(tmp_path):
@@ -242,14 +263,47 @@ def test_cli_train_and_resume(dataset, tmp_path):
     res = runner.invoke(cli(), args + ["--epochs", "2", "--resume"])
     assert res.exit_code == 0, res.output
     assert "2 epochs (1 this run)" in res.output
+    # options that differ from the checkpoint are refused, naming the key
+    res = runner.invoke(cli(), args + ["--epochs", "3", "--resume", "--set", "l2_lambda=0.5"])
+    assert res.exit_code == 2 and "l2_lambda: checkpoint 0.001, now 0.5" in res.output
     assert list((out / "tb").glob("events.out.tfevents.*"))
     assert load_model(out).meta["architecture"]["layers"] == [18, 6, 6, 2]
     assert load_model(out).meta["training"]["seed"] == 3
 
 
-def test_cli_errors(tmp_path):
+def _text(res) -> str:
+    """The output with Rich's error panel and its line wrapping taken out."""
+    return " ".join(re.sub(r"[│╭╮╰╯─]", " ", res.output).split())
+
+
+def test_cli_errors(dataset, tmp_path):
     runner = CliRunner()
     res = runner.invoke(cli(), ["train", str(tmp_path / "nope"), "--out", str(tmp_path / "m"), "--no-progress"])
-    assert res.exit_code == 1 and "metadata.json" in res.output and "not found" in res.output
+    assert res.exit_code == 2 and "metadata.json" in res.output and "not found" in res.output
     res = runner.invoke(cli(), ["train", str(tmp_path), "--out", str(tmp_path / "m"), "--hidden", "20,x"])
     assert res.exit_code == 2 and "comma-separated" in res.output
+    # --resume without a checkpoint says so and writes nothing; --resume-or-start starts
+    args = ["train", str(dataset), "--out", str(tmp_path / "m"), "--no-progress", "--epochs", "1", "--hidden", "4"]
+    res = runner.invoke(cli(), args + ["--resume"])
+    assert res.exit_code == 2 and "no checkpoint.pt to resume" in res.output and not (tmp_path / "m").exists()
+    res = runner.invoke(cli(), args + ["--resume-or-start", "--set", "batch_size=200"])
+    assert res.exit_code == 0 and "1 epoch (1 this run)" in res.output, res.output
+    assert load_model(tmp_path / "m").meta["training"]["batch_size"] == 200
+    res = runner.invoke(cli(), args + ["--set", "nonsense=1"])
+    assert res.exit_code == 2 and "KEY one of hidden, epochs" in _text(res)
+    res = runner.invoke(cli(), args + ["--width", "4"])
+    assert res.exit_code == 2 and "--width does not apply to --arch mlp" in _text(res)
+
+
+def test_cli_bad_dataset_exits_like_dataset_info(tmp_path):
+    """The same bad dataset gives the same exit code in `dataset info` and `train`."""
+    from nnsph.cli.main import app
+
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "metadata.json").write_text("{not json")
+    runner = CliRunner()
+    info = runner.invoke(app, ["dataset", "info", str(bad)])
+    trained = runner.invoke(app, ["train", str(bad), "--out", str(tmp_path / "m"), "--no-progress"])
+    assert info.exit_code == trained.exit_code == 2
+    assert "invalid JSON" in info.output and "invalid JSON" in trained.output

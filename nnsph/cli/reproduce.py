@@ -16,7 +16,7 @@ def register(app: typer.Typer) -> None:
         resume: bool = typer.Option(False, "--resume", help="continue interrupted stages"),
         workers: Optional[int] = typer.Option(None, "--workers", min=0, help="Dask workers for data generation"),
     ) -> None:
-        """Datasets, trainings and evaluations of thesis chapter 5; writes OUT/report.md and report.html."""
+        """Datasets, trainings and evaluations of thesis chapter 5; writes OUT/report.md."""
         from nnsph.reproduce import SCALES, reproduce
 
         if scale not in SCALES:

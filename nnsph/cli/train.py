@@ -1,13 +1,27 @@
-"""``nnsph train``: train the pressure-force network on a dataset folder."""
+"""``nnsph train``: train a network of `nnsph.train.registry` on a dataset folder."""
 
 from __future__ import annotations
 
-from dataclasses import replace
+import dataclasses
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, Optional
 
 import typer
 from rich.console import Console
+
+EXIT_BAD_INPUT = 2  # bad dataset, options, output folder or checkpoint
+EXIT_FAILED = 1  # the training itself failed (non-finite cost)
+EXIT_INTERRUPTED = 130
+
+# CLI option -> config field; an option the chosen architecture's config lacks is an error.
+_OPTION_FIELDS = {"epochs": "epochs", "seed": "seed", "batch_size": "batch_size", "lr": "learning_rate",
+                  "l2": "l2_lambda", "hidden": "hidden", "width": "width", "div_weight": "div_weight",
+                  "lookahead": "lookahead_steps"}
+
+
+def _fail(console: Console, message: str, code: int = EXIT_BAD_INPUT) -> None:
+    console.print(f"[red]error:[/red] {message}", highlight=False)
+    raise typer.Exit(code)
 
 
 def _parse_hidden(text: str) -> tuple[int, ...]:
@@ -20,101 +34,103 @@ def _parse_hidden(text: str) -> tuple[int, ...]:
     return sizes
 
 
+def _parse_value(key: str, text: str, like: Any) -> Any:
+    """``--set KEY=TEXT`` as the type of the field's current value ``like``."""
+    try:
+        if isinstance(like, bool):
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError
+            return text.lower() in ("true", "1")
+        if isinstance(like, tuple):
+            kind = type(like[0]) if like else float
+            return tuple(kind(s) for s in text.split(",") if s.strip())
+        return type(like)(text) if like is not None else text
+    except ValueError:
+        raise typer.BadParameter(f"--set {key}={text}: expected a value like {like!r}") from None
+
+
+def _config(arch, base, named: dict[str, Any], sets: list[str]):
+    """``base`` with the named options and the ``--set KEY=VALUE`` pairs applied."""
+    known = [f.name for f in dataclasses.fields(arch.config)]
+    values = {}
+    for option, value in named.items():
+        if value is None:
+            continue
+        if _OPTION_FIELDS[option] not in known:
+            raise typer.BadParameter(f"--{option.replace('_', '-')} does not apply to --arch {arch.name} "
+                                     f"(its settings: {', '.join(known)})")
+        values[_OPTION_FIELDS[option]] = value
+    for item in sets:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in known:
+            raise typer.BadParameter(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
+        values[key] = _parse_value(key, text.strip(), getattr(base, key))
+    try:
+        return dataclasses.replace(base, **values)
+    except (TypeError, ValueError) as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
 def train_command(
     dataset: Annotated[Path, typer.Argument(help="Dataset folder (metadata.json + shard-*.h5).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Model folder to write.")],
-    epochs: Annotated[int | None, typer.Option(min=1, help="Epochs in total (default 300).")] = None,
-    hidden: Annotated[str | None, typer.Option(help="Hidden layer sizes (default 20,20,20).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed for initialisation and shuffling (default 0).")] = None,
-    batch_size: Annotated[int | None, typer.Option(min=1, help="Batch size (default 1000).")] = None,
-    lr: Annotated[float | None, typer.Option(help="Adam learning rate (default 0.001).")] = None,
-    l2: Annotated[float | None, typer.Option(help="L2 regularisation lambda (default 0.001).")] = None,
+    arch: Annotated[Optional[str], typer.Option(
+        help="mlp: the per-cell network (thesis 4.2, per-cell dataset); unet (or cnn): the whole-field U-Net "
+             "(thesis 8.2, whole-frame dataset from `nnsph generate --samples frames`). Default: the "
+             "checkpoint's on --resume, else mlp.")] = None,
+    epochs: Annotated[Optional[int], typer.Option(min=1, help="Epochs in total (mlp 300, unet 30).")] = None,
+    hidden: Annotated[Optional[str], typer.Option(help="mlp: hidden layer sizes (default 20,20,20).")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Seed for initialisation and shuffling (default 0).")] = None,
+    batch_size: Annotated[Optional[int], typer.Option(min=1, help="Batch size (mlp 1000, unet 8).")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Adam learning rate (mlp 0.001, unet 0.002).")] = None,
+    l2: Annotated[Optional[float], typer.Option(help="mlp: L2 regularisation lambda (default 0.001).")] = None,
+    width: Annotated[Optional[int], typer.Option(min=1, help="unet: channels at the top level (default 8).")] = None,
+    div_weight: Annotated[Optional[float], typer.Option(
+        min=0.0, help="unet: weight of the compression (divergence) term (default 1; 0 = forces only).")] = None,
+    lookahead: Annotated[Optional[int], typer.Option(
+        min=1, help="unet: steps the divergence term looks ahead, tau = k dt (default 10).")] = None,
+    set_: Annotated[list[str], typer.Option(
+        "--set", help="Any setting of the architecture's config, e.g. --set levels=2 (repeatable).")] = [],
     resume: Annotated[bool, typer.Option(
-        help="Continue the run checkpointed in --out (options left out are taken from it).")] = False,
-    threads: Annotated[int | None, typer.Option(
-        min=1, help="Torch CPU threads (1 is the fastest at batch 1000 on 2 cores).")] = 1,
+        help="Continue the run checkpointed in --out (options left out are taken from it); "
+             "a folder without a checkpoint is an error.")] = False,
+    resume_or_start: Annotated[bool, typer.Option(
+        help="Continue the run in --out if it has a checkpoint, else start one.")] = False,
+    threads: Annotated[Optional[int], typer.Option(
+        min=1, help="Torch CPU threads (default 1: the fastest for the MLP at batch 1000 on 2 cores).")] = 1,
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard logs to OUT/tb.")] = True,
     progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
-    arch: Annotated[str, typer.Option(
-        help="mlp: the per-cell network (thesis 4.2, per-cell dataset); cnn: the whole-field U-Net "
-             "(issue 8, whole-frame dataset from `nnsph generate --samples frames`).")] = "mlp",
-    width: Annotated[int | None, typer.Option(min=1, help="cnn: channels at the top level (default 8).")] = None,
-    div_weight: Annotated[float | None, typer.Option(
-        min=0.0, help="cnn: weight of the compression (divergence) term of the cost (default 1; 0 = forces only).")] = None,
-    lookahead: Annotated[int | None, typer.Option(
-        min=1, help="cnn: steps the divergence term looks ahead, tau = k dt (default 10).")] = None,
 ) -> None:
-    """Train the pressure-force network and write OUT/model.pt: the per-cell MLP (thesis 4.2-4.3)
-    or, with --arch cnn, the whole-field U-Net (thesis 8.2)."""
-    if arch == "cnn":
-        _train_cnn(dataset, out, epochs, seed, batch_size, lr, width, div_weight, lookahead, resume, threads, progress)
-        return
-    if arch != "mlp":
-        raise typer.BadParameter(f"--arch must be mlp or cnn, not {arch!r}")
+    """Train a pressure-force network and write OUT/model.pt: the per-cell MLP (thesis 4.2-4.3) or,
+    with --arch unet, the whole-field U-Net (thesis 8.2)."""
     from nnsph.data.dataset import DatasetError
     from nnsph.models.modelfile import ModelFileError
-    from nnsph.train.mlp import TrainConfig, TrainError, read_checkpoint_config, train
+    from nnsph.train.loop import TrainError, TrainingDiverged, config_from_json, fit, read_checkpoint
+    from nnsph.train.registry import architecture
 
     console = Console(soft_wrap=True)  # long paths stay copy-pasteable
-    overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "l2_lambda": l2,
-                 "hidden": _parse_hidden(hidden) if hidden is not None else None}
+    named = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "lr": lr, "l2": l2, "width": width,
+             "div_weight": div_weight, "lookahead": lookahead,
+             "hidden": _parse_hidden(hidden) if hidden is not None else None}
     try:
-        base = (read_checkpoint_config(out) if resume else None) or TrainConfig()
+        saved = read_checkpoint(out) if resume or resume_or_start else None
         try:
-            config = replace(base, **{k: v for k, v in overrides.items() if v is not None})
-        except ValueError as exc:
-            raise typer.BadParameter(str(exc)) from None
-        result = train(dataset, out, config, resume=resume, show_progress=progress, tensorboard=tensorboard,
-                       console=console, threads=threads)
+            chosen = architecture(arch or (saved[0] if saved else "mlp"))
+        except KeyError as exc:
+            raise typer.BadParameter(exc.args[0]) from None
+        base = config_from_json(chosen.config, saved[1]) if saved and saved[0] == chosen.name else chosen.config()
+        config = _config(chosen, base, named, set_)
+        result = fit(chosen, dataset, out, config, resume=resume, or_start=resume_or_start,
+                     show_progress=progress, tensorboard=tensorboard, console=console, threads=threads)
     except (DatasetError, TrainError, ModelFileError) as exc:
-        console.print(f"[red]error:[/red] {exc}", highlight=False)
-        raise typer.Exit(1) from None
+        _fail(console, str(exc))
+    except TrainingDiverged as exc:
+        _fail(console, str(exc), EXIT_FAILED)
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted[/yellow]; continue with: nnsph train {dataset} --out {out} --resume")
-        raise typer.Exit(130) from None
-
-    console.print(
-        f"[bold]trained[/bold] {len(result.history)} epochs ({result.epochs_this_run} this run) on "
-        f"{result.n_train:,} samples, tested on {result.n_test:,}, in {result.seconds:.1f} s\n"
-        f"  speed: {result.samples_per_s:,.0f} samples/s (optimizer steps), "
-        f"{result.samples_per_s_overall:,.0f} samples/s with per-epoch evaluation\n"
-        f"  final cost per sample: train {result.train_cost:.4e}, test {result.test_cost:.4e}",
-        highlight=False,
-    )
-    if result.n_test == 0:
-        console.print("  [yellow]no test set[/yellow] (the dataset has a single simulation)")
-    console.print("  files: " + ", ".join(str(p) for p in result.files), highlight=False)
-
-
-def _train_cnn(dataset, out, epochs, seed, batch_size, lr, width, div_weight, lookahead, resume, threads,
-               progress) -> None:
-    from nnsph.data.dataset import DatasetError
-    from nnsph.train.unet import CNNConfig, read_cnn_checkpoint_config, train_cnn
-    from nnsph.models.modelfile import ModelFileError
-    from nnsph.train.mlp import TrainError
-
-    console = Console(soft_wrap=True)
-    overrides = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "learning_rate": lr, "width": width,
-                 "div_weight": div_weight, "lookahead_steps": lookahead}
-    base = (read_cnn_checkpoint_config(out) if resume else None) or CNNConfig()  # --resume: options left out
-    try:                                                                           # come from the checkpoint
-        config = replace(base, **{k: v for k, v in overrides.items() if v is not None})
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc)) from None
-    try:
-        res = train_cnn(dataset, out, config, resume=resume, show_progress=progress, console=console,
-                        threads=threads)
-    except (DatasetError, TrainError, ModelFileError) as exc:
-        console.print(f"[red]error:[/red] {exc}", highlight=False)
-        raise typer.Exit(1) from None
-    last = res.history[-1] if res.history else {}
-    console.print(
-        f"[bold]trained[/bold] U-Net {len(res.history)} epochs ({res.epochs_this_run} this run) on {res.n_train:,} "
-        f"frames, tested on {res.n_test:,}, in {res.seconds:.1f} s\n"
-        f"  final cost per frame: train {last.get('train_cost', float('nan')):.4e} "
-        f"(force {last.get('train_force', float('nan')):.4e}), test {last.get('test_cost', float('nan')):.4e} "
-        f"(force {last.get('test_force', float('nan')):.4e}, compression {last.get('test_div', float('nan')):.4e})\n"
-        "  files: " + ", ".join(str(p) for p in res.files), highlight=False)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    console.print(result.summary(), highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -1,5 +1,5 @@
-"""Cost curves as in thesis Figures 5.2 / 5.7 / 5.13: train red, test green, raw faint plus a
-Gaussian moving average."""
+"""Cost curves of a training run: the per-cell cost as in thesis Figures 5.2 / 5.7 / 5.13 (train
+red, test green, raw faint plus a Gaussian moving average) and the U-Net's two cost terms."""
 
 from __future__ import annotations
 
@@ -56,3 +56,20 @@ def plot_cost(history: Sequence[dict], path, sigma: float | None = None) -> Path
     ax.legend()
     fig.tight_layout()
     return save_figure(fig, path, format="png")
+
+
+def plot_force_and_compression(history: Sequence[dict], path) -> Path:
+    """Write the U-Net's cost plot (PNG, atomic): force term C_F solid, compression term C_D
+    dashed, train and test, per epoch, from history rows (``train_force``, ``test_div``, ...)."""
+    fig = Figure(figsize=(6, 3.6), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    epochs = [r["epoch"] for r in history]
+    for key, style in (("train_force", "C0-"), ("test_force", "C3-"), ("train_div", "C0--"), ("test_div", "C3--")):
+        ax.semilogy(epochs, [max(r[key], 1e-30) for r in history], style, label=key.replace("_", " "))
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("cost per frame (C_F solid, C_D dashed)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return save_figure(fig, Path(path), format="png")

@@ -24,10 +24,9 @@ The history also reports C_F relative to the zero-force prediction's C_F on the 
 
 from __future__ import annotations
 
-import json
 import math
-import time
-from dataclasses import asdict, dataclass, fields, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +36,10 @@ import torch.nn.functional as Fn
 import nnsph
 from nnsph.data.dataset import dataset_hash
 from nnsph.data.frames import load_frames
-from nnsph.io.atomic import save_figure, torch_save
 from nnsph.models.modelfile import save_model, spec_from_metadata
 from nnsph.models.unet import UNet, active_mask
-from nnsph.train.mlp import TrainError
+from nnsph.train.loop import Architecture, TrainResult, config_to_json, fit
+from nnsph.train.plots import plot_force_and_compression
 
 W_MIN = 0.25  # particle weight below which a cell is not treated as fluid in the divergence term
 
@@ -78,14 +77,6 @@ def cnn_cost(pred: torch.Tensor, targets: torch.Tensor, inputs: torch.Tensor, ve
     return (c_f + div_weight * c_d if div_weight else c_f), c_f, c_d
 
 
-def read_cnn_checkpoint_config(out_dir) -> "CNNConfig | None":
-    """The config of the U-Net checkpoint in out_dir, or None (for `--resume` defaults)."""
-    path = Path(out_dir) / "checkpoint.pt"
-    if not path.exists():
-        return None
-    return CNNConfig.from_json(torch.load(path, map_location="cpu", weights_only=False)["config"])
-
-
 @dataclass(frozen=True)
 class CNNConfig:
     """Training of the U-Net. ``lookahead_steps`` k sets tau = k dt of the divergence term."""
@@ -104,10 +95,6 @@ class CNNConfig:
             raise ValueError("epochs, batch_size, width, levels and lookahead_steps must be at least 1")
         if not self.learning_rate > 0 or not self.div_weight >= 0:
             raise ValueError("learning_rate must be > 0 and div_weight >= 0")
-
-    @classmethod
-    def from_json(cls, d: dict) -> "CNNConfig":
-        return cls(**{f.name: d[f.name] for f in fields(cls) if f.name in d})
 
 
 def robust_scales(inputs: np.ndarray, targets: np.ndarray) -> tuple[float, float]:
@@ -128,145 +115,118 @@ def channel_divisors(pressure_scale: float) -> list[float]:
     return [float(pressure_scale) or 1.0, 1.0, 1.0, 1.0]
 
 
-@dataclass
-class CNNResult:
-    history: list[dict]
-    n_train: int
-    n_test: int
-    seconds: float
-    files: list[Path]
-    epochs_this_run: int
+_EVAL_BATCH = 32  # frames per evaluation forward pass
+_LR_END = 0.05  # the learning rate decays geometrically to this fraction of its start over `epochs`
 
 
-def _evaluate(net, data, idx, div, args, batch: int) -> tuple[float, float, float]:
-    tot = cf = cd = 0.0
-    n = 0
-    with torch.no_grad():
-        for s in range(0, len(idx), batch):
-            b = idx[s: s + batch]
-            out = _forward_masked(net, data["inputs"][b], div)
-            t, f, d = cnn_cost(out, data["targets"][b], data["inputs"][b], data["velocity"][b], data["gravity"][b],
-                               *args)
-            tot, cf, cd, n = tot + float(t) * len(b), cf + float(f) * len(b), cd + float(d) * len(b), n + len(b)
-    return tot / max(n, 1), cf / max(n, 1), cd / max(n, 1)
-
-
-def _forward_masked(net: UNet, inputs: torch.Tensor, div: torch.Tensor) -> torch.Tensor:
+def _forward_masked(net, inputs: torch.Tensor, div: torch.Tensor) -> torch.Tensor:
     """Network output (force_max units) times the active mask of the pressure channel."""
     return net(inputs / div[None, :, None, None]) * active_mask(inputs[:, 0])[:, None]
 
 
-def train_cnn(dataset_dir, out_dir, config: CNNConfig = CNNConfig(), *, resume: bool = False,
-              show_progress: bool = True, console=None, threads: int | None = None) -> CNNResult:
-    """Train the U-Net on a whole-frame dataset; writes OUT/checkpoint.pt (every epoch),
-    history.json, cost.png and model.pt. Resumes from the checkpoint with resume=True."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+def _zero_force(inputs: torch.Tensor) -> torch.Tensor:
+    """The zero-force prediction, the reference of the ``*_force_rel`` columns."""
+    return torch.zeros((inputs.shape[0], 2, *inputs.shape[2:]))
 
 
-    console = console or Console()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    ds = load_frames(dataset_dir)
-    meta = ds.metadata
-    data_hash = dataset_hash(dataset_dir)
-    train_mask, test_mask = ds.split()
-    tr_idx, te_idx = np.flatnonzero(train_mask), np.flatnonzero(test_mask)
-    p_scale, force_max = robust_scales(ds.inputs[tr_idx], ds.targets[tr_idx])
-    m, dx, dt = float(meta["particle_mass"]), float(meta["cell_size"]), float(meta["dt"])
-    args = (force_max, m, dx, config.lookahead_steps * dt, config.div_weight)
-    div = torch.tensor(channel_divisors(p_scale), dtype=torch.float32)
-    data = {k: torch.from_numpy(getattr(ds, k)) for k in ("inputs", "targets", "velocity", "gravity")}
-    if threads:
-        torch.set_num_threads(threads)
-    torch.manual_seed(config.seed)
-    net = UNet(len(meta["channels"]), 2, config.width, config.levels)
-    opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
-    history: list[dict] = []
-    ckpt_path = out / "checkpoint.pt"
-    if resume and ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        old = CNNConfig.from_json(ckpt["config"])
-        if ckpt.get("dataset_hash") != data_hash or replace(old, epochs=config.epochs) != config:
-            raise TrainError(f"{ckpt_path}: checkpoint of another dataset or config (only --epochs may change on "
-                             "--resume); use a new --out")
-        net.load_state_dict(ckpt["net"])
-        opt.load_state_dict(ckpt["opt"])
-        history = ckpt["history"]
-    elif not resume and ckpt_path.exists():
-        raise TrainError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
-    sched_gamma = (0.05) ** (1.0 / config.epochs)  # learning rate decays 20x over the run
-    for group in opt.param_groups:
-        group["lr"] = config.learning_rate * sched_gamma ** len(history)
-    zero_net = lambda x: torch.zeros((x.shape[0], 2, *x.shape[2:]))  # noqa: E731  the zero-force reference
-    zero_tr = _evaluate(zero_net, data, tr_idx, div, args, 32)[1]
-    zero_te = _evaluate(zero_net, data, te_idx, div, args, 32)[1] if len(te_idx) else math.nan
-    rng = np.random.default_rng(config.seed + 1 + len(history))
-    t0 = time.perf_counter()
-    start = len(history)
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} epochs"),
-                   TextColumn("train {task.fields[train]} test {task.fields[test]}"), TimeElapsedColumn(),
-                   TimeRemainingColumn(), console=console, disable=not show_progress)
-    with bar:
-        job = bar.add_task("U-Net", total=config.epochs, completed=start, train="-", test="-")
-        for epoch in range(start, config.epochs):
-            te0 = time.perf_counter()
-            net.train()
-            perm = rng.permutation(tr_idx)
-            for s in range(0, len(perm), config.batch_size):
-                b = perm[s: s + config.batch_size]
-                opt.zero_grad()
-                out_b = _forward_masked(net, data["inputs"][b], div)
-                loss, _, _ = cnn_cost(out_b, data["targets"][b], data["inputs"][b], data["velocity"][b],
-                                      data["gravity"][b], *args)
-                loss.backward()
-                opt.step()
-            for group in opt.param_groups:
-                group["lr"] *= sched_gamma
-            net.eval()
-            tr = _evaluate(net, data, tr_idx, div, args, 32)
-            te = _evaluate(net, data, te_idx, div, args, 32) if len(te_idx) else (math.nan,) * 3
-            history.append({"epoch": epoch + 1, "train_cost": tr[0], "train_force": tr[1], "train_div": tr[2],
-                            "test_cost": te[0], "test_force": te[1], "test_div": te[2],
-                            "train_force_rel": tr[1] / zero_tr, "test_force_rel": te[1] / zero_te,
-                            "seconds": time.perf_counter() - te0})
-            torch_save({"net": net.state_dict(), "opt": opt.state_dict(), "history": history,
-                          "config": asdict(config), "dataset_hash": data_hash}, ckpt_path)
-            bar.update(job, advance=1, train=f"{tr[0]:.3e}", test=f"{te[0]:.3e}")
-    seconds = time.perf_counter() - t0
-    (out / "history.json").write_text(json.dumps(history, indent=1))
-    files = [ckpt_path, out / "history.json"]
-    files.append(_plot_history(history, out / "cost.png"))
-    spec = spec_from_metadata(meta)
-    model_meta = {
-        "normalization": {"channel_divisors": channel_divisors(p_scale), "force_max": force_max,
-                          "force_scale": "RMS of |target force| over fluid cells of the training frames",
-                          "pressure_scale": p_scale},
-        "feature_spec": spec,
-        "training": {"config": asdict(config), "n_train_frames": int(len(tr_idx)), "n_test_frames": int(len(te_idx)),
-                     "grid_shape": list(meta["grid_shape"]),
-                     "test_cost": history[-1]["test_cost"] if history else None, "seconds": seconds,
-                     "cost": "C_F + div_weight * C_D (nnsph.train.unet)"},
-        "dataset_hash": data_hash, "dataset": str(dataset_dir), "nnsph_version": nnsph.__version__,
-    }
-    files.append(save_model(out, net, model_meta))
-    return CNNResult(history=history, n_train=int(len(tr_idx)), n_test=int(len(te_idx)), seconds=seconds,
-                     files=files, epochs_this_run=config.epochs - start)
+class UNetTrainer:
+    """The U-Net's `Trainer` on a whole-frame dataset (costs: the module docstring).
+
+    Shuffling draws from a generator seeded by (seed, epoch) and the learning rate is a function
+    of the epoch, so the state is the weights and Adam's moments.
+    """
+
+    def __init__(self, dataset_dir: Path, config: CNNConfig):
+        ds = load_frames(dataset_dir)
+        meta = ds.metadata
+        self.config, self.meta, self.dataset_dir = config, meta, Path(dataset_dir)
+        train_mask, test_mask = ds.split()
+        self.tr_idx, self.te_idx = np.flatnonzero(train_mask), np.flatnonzero(test_mask)
+        self.n_train, self.n_test = int(len(self.tr_idx)), int(len(self.te_idx))
+        self.p_scale, force_max = robust_scales(ds.inputs[self.tr_idx], ds.targets[self.tr_idx])
+        m, dx, dt = float(meta["particle_mass"]), float(meta["cell_size"]), float(meta["dt"])
+        self.cost_args = (force_max, m, dx, config.lookahead_steps * dt, config.div_weight)
+        self.div = torch.tensor(channel_divisors(self.p_scale), dtype=torch.float32)
+        self.data = {k: torch.from_numpy(getattr(ds, k)) for k in ("inputs", "targets", "velocity", "gravity")}
+        with torch.random.fork_rng(devices=[]):  # seeded init without touching the global generator
+            torch.manual_seed(config.seed)
+            self.net = UNet(len(meta["channels"]), 2, config.width, config.levels)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
+        self.zero_force = (self._costs(_zero_force, self.tr_idx)[1],
+                           self._costs(_zero_force, self.te_idx)[1] if self.n_test else math.nan)
+
+    def _costs(self, net, idx: np.ndarray) -> tuple[float, float, float]:
+        """(C, C_F, C_D) means over the frames idx."""
+        d = self.data
+        tot = cf = cd = 0.0
+        with torch.no_grad():
+            for s in range(0, len(idx), _EVAL_BATCH):
+                b = idx[s: s + _EVAL_BATCH]
+                out = _forward_masked(net, d["inputs"][b], self.div)
+                t, f, c = cnn_cost(out, d["targets"][b], d["inputs"][b], d["velocity"][b], d["gravity"][b],
+                                   *self.cost_args)
+                tot, cf, cd = tot + float(t) * len(b), cf + float(f) * len(b), cd + float(c) * len(b)
+        n = max(len(idx), 1)
+        return tot / n, cf / n, cd / n
+
+    def state(self) -> dict:
+        return {"net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
+                "opt": self.opt.state_dict()}
+
+    def load_state(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        self.opt.load_state_dict(state["opt"])
+
+    def train_epoch(self, epoch: int, report: Callable[[int], None]) -> None:
+        cfg, d = self.config, self.data
+        for group in self.opt.param_groups:
+            group["lr"] = cfg.learning_rate * _LR_END ** ((epoch - 1) / cfg.epochs)
+        perm = np.random.default_rng([cfg.seed, epoch]).permutation(self.tr_idx)
+        self.net.train()
+        for s in range(0, len(perm), cfg.batch_size):
+            b = perm[s: s + cfg.batch_size]
+            self.opt.zero_grad()
+            out = _forward_masked(self.net, d["inputs"][b], self.div)
+            loss, _, _ = cnn_cost(out, d["targets"][b], d["inputs"][b], d["velocity"][b], d["gravity"][b],
+                                  *self.cost_args)
+            loss.backward()
+            self.opt.step()
+            report(s + len(b))
+        self.net.eval()
+
+    def evaluate(self) -> dict[str, float]:
+        tr = self._costs(self.net, self.tr_idx)
+        te = self._costs(self.net, self.te_idx) if self.n_test else (math.nan,) * 3
+        return {"train_cost": tr[0], "test_cost": te[0], "train_force": tr[1], "test_force": te[1],
+                "train_div": tr[2], "test_div": te[2],
+                "train_force_rel": tr[1] / self.zero_force[0], "test_force_rel": te[1] / self.zero_force[1]}
+
+    def save_model(self, out_dir: Path, history: list[dict]) -> Path:
+        force_max = self.cost_args[0]
+        meta = {
+            "normalization": {"channel_divisors": channel_divisors(self.p_scale), "force_max": force_max,
+                              "force_scale": "RMS of |target force| over fluid cells of the training frames",
+                              "pressure_scale": self.p_scale},
+            "feature_spec": spec_from_metadata(self.meta),
+            "training": {"config": config_to_json(self.config), "epochs_done": len(history),
+                         "n_train_frames": self.n_train, "n_test_frames": self.n_test,
+                         "grid_shape": list(self.meta["grid_shape"]), "test_cost": history[-1]["test_cost"],
+                         "seconds": sum(r["seconds"] for r in history),
+                         "cost": "C_F + div_weight * C_D (nnsph.train.unet)"},
+            "dataset_hash": dataset_hash(self.dataset_dir), "dataset": str(self.dataset_dir),
+            "nnsph_version": nnsph.__version__,
+        }
+        return save_model(out_dir, self.net, meta)
+
+    def plot(self, history: list[dict], path: Path) -> Path:
+        return plot_force_and_compression(history, path)
 
 
-def _plot_history(history: list[dict], path: Path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+ARCH = Architecture(name="unet", summary="the whole-field U-Net (thesis 8.2) on a whole-frame dataset "
+                                         "(`nnsph generate --samples frames`)",
+                    config=CNNConfig, prepare=UNetTrainer, unit="frame")
 
-    fig = Figure(figsize=(6, 3.6), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    ep = [h["epoch"] for h in history]
-    for key, style in (("train_force", "C0-"), ("test_force", "C3-"), ("train_div", "C0--"), ("test_div", "C3--")):
-        ax.semilogy(ep, [max(h[key], 1e-30) for h in history], style, label=key.replace("_", " "))
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("cost per frame (C_F solid, C_D dashed)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    return save_figure(fig, path)
+
+def train(dataset_dir, out_dir, config: CNNConfig = CNNConfig(), **options) -> TrainResult:
+    """Train the U-Net: `nnsph.train.loop.fit` with `ARCH` (options: those of `fit`)."""
+    return fit(ARCH, dataset_dir, out_dir, config, **options)
