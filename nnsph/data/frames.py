@@ -1,4 +1,4 @@
-"""Whole-frame samples for fully convolutional models (issue 8, thesis 8.2).
+"""Whole-frame samples for fully convolutional models (thesis 8.2).
 
 Instead of one row per active cell (`nnsph.data.generate`, thesis 4.3.1), every recorded frame
 of every variation becomes one sample of whole grids, from the same generation pipeline and
@@ -6,21 +6,11 @@ configs (``samples = "frames"`` in the config, or ``nnsph generate --samples fra
 
 Shard layout (``shard-NNNN.h5``, F frames of an (nx, ny) grid, rotations included)::
 
-    inputs    (F, C, nx, ny) float32   channels CHANNELS, physical units
+    inputs    (F, C, nx, ny) float32   channels `nnsph.grid.channels.CHANNELS`, physical units
     targets   (F, 2, nx, ny) float32   cell pressure force (x, y) [mass length / s^2], thesis 4.1.4
     velocity  (F, 2, nx, ny) float32   mean particle velocity per cell [length / s] (0 where empty)
     gravity   (F, 2)         float32   gravity of the frame's variation (rotated) [length / s^2]
     sim, frame (F,)          int64
-
-Channels (one grid each, all from the particles of the frame, no neighbour lists):
-
-- ``pressure``: the pseudo-pressure grid (or the actual-pressure grid for ``pressure_source =
-  "actual"``), exactly the thesis feature grid (`GridWorkspace`);
-- ``flag``: 1 fluid/air, 0 obstacle (thesis 4.1.3);
-- ``density``: the kernel-splat density grid as rho_c / rho0 - 1 (dimensionless);
-- ``weight``: sum_j w_c(x_j), the reverse-bilinear weight sum of the particles (the share of a
-  particle each cell holds, ~1 inside the fluid, 0 in empty cells), so the network knows where
-  the particles are; the cell mass is m * weight.
 
 Metadata (``metadata.json``) is the cell dataset's, plus ``"layout": "frames"``,
 ``"channels"`` (= ``feature_order``), ``"grid_shape"``, ``"particle_mass"``, ``"dt"``;
@@ -37,12 +27,13 @@ import h5py
 import numpy as np
 
 from nnsph.data.dataset import DatasetError, choose_test_sims, read_metadata
+from nnsph.grid.channels import CHANNELS, input_channels
 from nnsph.grid.features import GridWorkspace, flag_grid, rotate_grid, rotate_vectors
 from nnsph.grid.transfer import particles_to_grid
 from nnsph.io.atomic import atomic_path
 from nnsph.sph.params import SPHParams
 
-CHANNELS = ("pressure", "flag", "density", "weight")
+__all__ = ["CHANNELS", "LAYOUT", "FrameDataset", "FrameGrids", "load_frames", "write_frame_shard"]
 LAYOUT = "frames"
 
 
@@ -76,7 +67,7 @@ class FrameGrids:
         particles_to_grid(sim.x, sim.v, P.dx, self.momentum, ws.scratch)
         vel = self.momentum / np.maximum(self.weight, 1e-12)[..., None]
         vel[self.weight <= 1e-12] = 0.0
-        inputs = np.stack([p_grid, self.flags, ws.rho_grid / P.rho0 - 1.0, self.weight])
+        inputs = input_channels(p_grid, self.flags, ws.rho_grid, P.rho0, self.weight)
         return inputs, ws.forces_to_grid(sim.x, sim.f_p).copy(), vel
 
     def __call__(self, frame: int, sim) -> None:

@@ -13,7 +13,7 @@ File content (``torch.save`` of a dict of tensors and JSON values)::
 The whole-field U-Net (`nnsph.models.unet`) uses the same file with ``"architecture": {"type":
 "unet", "c_in", "c_out", "width", "levels", "activation": "silu", "parameters"}`` and
 ``"normalization": {"channel_divisors": [C floats], "force_max": float}``; its feature_order
-is the channel list of `nnsph.data.frames.CHANNELS`. `ARCHITECTURES` maps each architecture
+is the channel list of `nnsph.grid.channels.CHANNELS`. `ARCHITECTURES` maps each architecture
 type to the loader that rebuilds its network.
 """
 

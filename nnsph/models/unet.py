@@ -3,10 +3,10 @@
 The thesis's closing proposal (8.2, after Tompson et al. 2016): predict the entire force
 field at once from whole-grid inputs, instead of each cell from its 3x3 neighbourhood.
 
-Network: input channels (C, nx, ny) (`nnsph.data.frames.CHANNELS`, divided by
-``channel_divisors``) -> U-Net of ``levels`` levels (default 3, width 8: 121k parameters) (3x3 convolutions, SiLU, average-pool down,
-transposed-convolution up, skip connections; ``width`` channels at the top, doubling per
-level) -> 2 channels, the cell force / ``force_max``. Fully convolutional: zero padding is
+Network: input channels (C, nx, ny) (`nnsph.grid.channels.CHANNELS`, divided by
+``channel_divisors``) -> U-Net of ``levels`` levels (3x3 convolutions, SiLU, average-pool
+down, transposed-convolution up, skip connections; ``width`` channels at the top, doubling per
+level; default 3 levels of width 8, 121k parameters) -> 2 channels, the cell force / ``force_max``. Fully convolutional: zero padding is
 "outside the grid" (zero pressure, solid, no particles), exactly the thesis's convention, and
 grids of any size run (padded internally to a multiple of 2^levels, then cropped).
 
@@ -24,7 +24,7 @@ from torch import nn
 
 
 class UNet(nn.Module):
-    """Fully convolutional 2-level U-Net: (B, c_in, nx, ny) -> (B, c_out, nx, ny)."""
+    """Fully convolutional U-Net of ``levels`` levels: (B, c_in, nx, ny) -> (B, c_out, nx, ny)."""
 
     def __init__(self, c_in: int = 4, c_out: int = 2, width: int = 8, levels: int = 3):
         super().__init__()

@@ -5,7 +5,7 @@ bench --model DIR` drive it unchanged. Per step, for the fluid in the simulation
 
 1. density grid and pseudo-pressure grid, as the per-cell model (`GridWorkspace`, thesis 4.1);
 2. the particle weight grid (reverse-bilinear weight sum) and the input channels of
-   `nnsph.data.frames.CHANNELS` ("feature_vector" in the timing table);
+   `nnsph.grid.channels.CHANNELS` ("feature_vector" in the timing table);
 3. one forward pass of the U-Net on the whole grid, times the active mask (exact zeros where
    the 3x3 pressure neighbourhood is all zero, as the per-cell model's skipped cells), times
    force_max ("prediction");
@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from nnsph.data.frames import CHANNELS
+from nnsph.grid.channels import CHANNELS, input_channels
 from nnsph.grid.features import GridWorkspace, flag_grid
 from nnsph.grid.transfer import grid_to_particles, particles_to_grid
 from nnsph.models.modelfile import LoadedModel, ModelSpecError, check_spec
@@ -55,7 +55,7 @@ class CNNPressure(GridModel):
         self._setup(scene, P, model, check_cnn_for_scene(model.meta, scene, P))
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h)
         self.inp = torch.zeros((1, len(CHANNELS), *scene.shape), dtype=torch.float32)
-        self.inp[0, 1] = torch.from_numpy(flag_grid(scene.solid_mask()))
+        self.flags = flag_grid(scene.solid_mask())
         self.div = model.input_divisors[None, :, None, None]
         self.weight = np.zeros(scene.shape)
         self.ones = np.ones(0)
@@ -80,11 +80,7 @@ class CNNPressure(GridModel):
             if self.ones.shape[0] != x.shape[0]:
                 self.ones = np.ones(x.shape[0])
             particles_to_grid(x, self.ones, self.dx, self.weight, ws.scratch)
-            inp = self.inp[0].numpy()
-            inp[0] = p_grid
-            np.divide(ws.rho_grid, self.rho0, out=inp[2])
-            inp[2] -= 1.0
-            inp[3] = self.weight
+            input_channels(p_grid, self.flags, ws.rho_grid, self.rho0, self.weight, out=self.inp[0].numpy())
         with t.section("prediction"):
             f_grid = self.cell_forces(self.inp)
         with t.section("interpolation"):
