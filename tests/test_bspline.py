@@ -1,17 +1,17 @@
-"""Partition-of-unity B-spline transfers (nnsph.grid.bspline, issue 7 direction 1)."""
+"""Partition-of-unity B-spline transfers (nnsph.grid.bspline)."""
 
 import numpy as np
 import pytest
 
-from nnsph.grid.bspline import (
-    density_bspline,
-    interp_bspline,
-    make_scratch,
-    pseudo_pressure_grid_bspline,
-    rest_density_bspline,
-    splat_bspline,
-)
+from nnsph.grid.bspline import grad_interp_bspline, interp_bspline, make_scratch, splat_bspline
 from nnsph.grid.features import GridWorkspace
+
+
+def density_bspline(x, m, dx, out, scratch, order):
+    """Density grid rho_c = sum_j m_j w_c(x_j) / dx^2: the splat of m_j / dx^2 (m scalar or [n])."""
+    q = np.broadcast_to(np.asarray(m, dtype=np.float64) / (dx * dx), (x.shape[0],)).copy()
+    splat_bspline(x, q, dx, out, scratch, order)
+    return out
 
 
 def _n1d(d, order):
@@ -116,7 +116,6 @@ def test_uniform_lattice_any_offset_gives_rest_density(order, dx):
     density rho0 after interpolating back, whatever the lattice's offset to the cells."""
     rho0, n_side, shape = 1000.0, 16, (18, 18)
     m = rho0 * dx * dx
-    assert rest_density_bspline(m, dx) == pytest.approx(rho0, rel=1e-15)
     rng = np.random.default_rng(5)
     offsets = [(0.0, 0.0), (0.5, 0.5), (0.25, -0.4), *rng.uniform(-0.5, 0.5, (8, 2))]
     for off in offsets:
@@ -134,7 +133,7 @@ def test_uniform_lattice_any_offset_gives_rest_density(order, dx):
 def test_figure_6_1_same_particle_density_in_a_full_lattice():
     """Thesis Figure 6.1: the 2x2 square at cell centres vs shifted by half a cell. Embedded in
     a full lattice, the B-spline particle density of the four is the same in both setups (and
-    the pseudo pressure is zero); the thesis kernel splat gives different values."""
+    the rest density m / dx^2); the thesis kernel splat gives different values."""
     shape, dx, m = (16, 16), 1.0, 1.0
     dens = {}
     for name, off in (("centred", (0.0, 0.0)), ("shifted", (0.5, 0.5))):
@@ -143,11 +142,10 @@ def test_figure_6_1_same_particle_density_in_a_full_lattice():
         square = np.flatnonzero(np.all((x > lo - 0.1) & (x < lo + 1.1), axis=1))  # the 4 particles
         assert len(square) == 4
         for order in (2, 3):
-            p_grid, rho_grid, rho_p, p_p = pseudo_pressure_grid_bspline(
-                x, m, rest_density_bspline(m, dx), 5.0e6, 7.0, dx, shape, order=order)
+            rho_grid = density_bspline(x, m, dx, np.zeros(shape), make_scratch(shape), order)
+            rho_p = np.empty(len(x))
+            interp_bspline(rho_grid, dx, x, rho_p, order)
             dens[name, order] = rho_p[square]
-            np.testing.assert_allclose(p_p[square], 0.0, atol=1e-6)
-            np.testing.assert_allclose(p_grid[5:10, 5:10], 0.0, atol=1e-6)
         ws = GridWorkspace(shape, dx, n=len(x))
         ws.pseudo_pressure_grid(x, m, 1.0, 5.0e6, 7.0)
         dens[name, "kernel"] = ws.rho[square].copy()
@@ -182,25 +180,6 @@ def test_figure_6_1_isolated_square_thesis_numbers_and_bspline_residual():
     assert got["shifted", "bspline2"] == pytest.approx(0.75**2, rel=1e-13)
 
 
-def test_rest_density_of_calibrated_sph_mass_gives_zero_pseudo_pressure():
-    """With the WCSPH mass rho0 / S and rest density m / dx^2 the rest lattice has p = 0;
-    small compression gives the EOS pressure of that compression."""
-    from nnsph.sph.boundary import particle_mass
-
-    dx, rho0, B = 1.0, 1000.0, 5.6e6
-    m = particle_mass(rho0, dx, dx)
-    x = _lattice(20, dx, (0.3, 0.1))
-    p_grid, _, rho_p, p_p = pseudo_pressure_grid_bspline(x, m, rest_density_bspline(m, dx), B, 7.0, dx, (22, 22))
-    deep = np.all((x > 5) & (x < 15), axis=1)
-    np.testing.assert_allclose(p_p[deep], 0.0, atol=1e-5)
-    s = 0.999  # compress uniformly by 0.1 % per axis
-    xc = np.ascontiguousarray(10.0 + (x - 10.0) * s)
-    _, _, rho_c, p_c = pseudo_pressure_grid_bspline(xc, m, rest_density_bspline(m, dx), B, 7.0, dx, (22, 22))
-    deep = np.all((xc > 6) & (xc < 14), axis=1)
-    expect = B * ((1.0 / s**2) ** 7 - 1.0)
-    np.testing.assert_allclose(p_c[deep], expect, rtol=2e-3)
-
-
 def test_nan_and_far_positions_do_not_crash():
     shape = (6, 6)
     x = np.array([[np.nan, 1.0], [1e9, -1e9], [2.0, 2.0]])
@@ -212,35 +191,8 @@ def test_nan_and_far_positions_do_not_crash():
     assert out[2] == pytest.approx(1.0)
 
 
-def test_wall_particles_complete_density_and_pressure_at_a_wall():
-    """Fluid lattice next to a wall of ghost particles continuing the lattice: with the ghosts in
-    the density grid the fluid near the wall reads the same density as inside, and with
-    wall_pressure the pressure grid stays uniform across the wall instead of dropping to 0."""
-    dx, rho0, B, s = 1.0, 1000.0, 5.6e6, 0.999
-    x_all = 1.0 + (_lattice(20, dx, (0.0, 0.0)) - 1.0) * s  # uniformly compressed lattice
-    wall = x_all[:, 0] < 6.0  # columns left of x = 6 are the wall
-    xf, xw = np.ascontiguousarray(x_all[~wall]), np.ascontiguousarray(x_all[wall])
-    m = rho0 * dx * dx
-    shape = (22, 22)
-    expect = B * ((1.0 / s**2) ** 7 - 1.0)
-    rows = (xf[:, 1] > 6) & (xf[:, 1] < 14)
-    p_no, _, _, pp_no = pseudo_pressure_grid_bspline(xf, m, rho0, B, 7.0, dx, shape)
-    p_w, _, _, pp_w = pseudo_pressure_grid_bspline(xf, m, rho0, B, 7.0, dx, shape, x_extra=xw, wall_pressure=True)
-    near = rows & (xf[:, 0] < 7.5)  # first fluid column(s) at the wall
-    assert pp_no[near].max() < 0.5 * expect  # without ghosts the wall looks like a free surface
-    np.testing.assert_allclose(pp_w[rows & (xf[:, 0] < 15)], expect, rtol=3e-3)
-    # pressure grid: uniform from the first fluid cell on (x cells 6..12); the last wall cell
-    # (centre 5.5) misses the 1/8 weight of the ghosts one further in, which have no fluid
-    # within reach (den < min_weight) and so no pressure: 7/8 of it
-    np.testing.assert_allclose(p_w[6:13, 7:13], expect, rtol=3e-3)
-    np.testing.assert_allclose(p_w[5, 7:13], 0.875 * expect, rtol=1e-2)
-    assert p_no[6, 10] < 0.8 * expect and p_no[5, 10] < 0.5 * expect
-
-
 @pytest.mark.parametrize("order", [2, 3])
 def test_gradient_of_the_interpolant_matches_finite_differences_and_linear_fields(order):
-    from nnsph.grid.bspline import grad_interp_bspline
-
     rng = np.random.default_rng(order)
     shape, dx = (12, 10), 0.7
     g = rng.normal(size=shape)

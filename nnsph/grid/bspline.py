@@ -1,4 +1,4 @@
-"""Partition-of-unity particle <-> grid transfers with tensor-product B-splines (issue 7).
+"""Partition-of-unity particle <-> grid transfers with tensor-product B-splines.
 
 The thesis splats particles with the SPH kernel (4.1.1), whose cell weights do not sum to a
 constant: a perfect one-particle-per-cell lattice gives a grid density that depends on the
@@ -23,14 +23,13 @@ of a scene with 1-cell walls for the quadratic spline.
 
     splat:        out[c] = sum_j w_c(x_j) q_j          (`splat_bspline`)
     interpolate:  out[p] = sum_c w_c(x_p) g[c]         (`interp_bspline`, the exact transpose)
-    density grid: rho_c  = sum_j m_j w_c(x_j) / dx^2   (`density_bspline`) [mass / length^2]
+    density grid: rho_c  = sum_j m_j w_c(x_j) / dx^2   (the splat of m_j / dx^2) [mass / length^2]
 
 Rest density: a lattice of spacing dx with mass m per particle gives exactly m / dx^2. The
 WCSPH particle mass is calibrated to rho0 / S (S = 1.0008 / h^2, `nnsph.sph.boundary.
 particle_mass`) so that the SPH sum of a rest lattice is rho0; on the B-spline grid that same
-lattice reads m / dx^2 = 0.99914 rho0, so use `rest_density_bspline(m, dx)` as the rest
-density of the equation of state (what `pseudo_pressure_grid_bspline` does), or the rest
-state gets a spurious -34 kPa (clamped to 0) of pseudo pressure.
+lattice reads m / dx^2 = 0.99914 rho0, which is the rest density an equation of state on this
+grid has to use.
 
 Limits: partition of unity makes a *complete* lattice offset-invariant; an isolated cluster
 (e.g. the bare 4-particle square of Figure 6.1) still depends mildly on its offset (particle
@@ -52,7 +51,6 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from nnsph.grid.features import pseudo_pressure
 from nnsph.grid.transfer import sum_private
 
 ORDERS = (2, 3)  # quadratic, cubic
@@ -217,70 +215,3 @@ def grad_interp_bspline(g, dx, x, out, order=3):
 def make_scratch(shape, k: int = 1) -> np.ndarray:
     """Scratch for `splat_bspline` on a grid `shape` (nx, ny) with k components per cell."""
     return np.empty((numba.get_num_threads(), int(shape[0]) * int(shape[1]) * int(k)))
-
-
-def density_bspline(x, m, dx, out, scratch, order=2):
-    """Density grid rho_c = sum_j m_j w_c(x_j) / dx^2 [mass / length^2] into out (nx, ny).
-
-    m: particle mass, a scalar or [n]. Exactly conserves mass: sum(out) dx^2 = sum_j m_j for
-    particles at least 1.5 (quadratic) / 2 (cubic) cells inside the grid."""
-    n = x.shape[0]
-    q = np.empty(n) if np.ndim(m) == 0 else np.ascontiguousarray(m, dtype=np.float64).copy()
-    if np.ndim(m) == 0:
-        q.fill(float(m))
-    q *= 1.0 / (dx * dx)
-    splat_bspline(x, q, dx, out, scratch, order)
-    return out
-
-
-def rest_density_bspline(m: float, dx: float) -> float:
-    """Grid density of a rest lattice (one particle of mass m per cell): m / dx^2."""
-    return float(m) / (dx * dx)
-
-
-def pseudo_pressure_grid_bspline(x, m, rho0, p0, gamma, dx, shape, order=2, scratch=None,
-                                 x_extra=None, m_extra=None, wall_pressure=False, min_weight=0.05):
-    """Pseudo-pressure pipeline of thesis 4.1.2 with B-spline transfers throughout.
-
-    density grid (`density_bspline`) -> density at the particles (`interp_bspline`) ->
-    clamped Tait EOS with rest density rho0 [mass / length^2] and stiffness p0 [pressure] ->
-    pressure grid p_c = sum_j p_j V_j w_c(x_j) / dx^2 = sum_j p_j w_c(x_j) (V_j = dx^2).
-
-    x [n, 2] fluid positions; m mass (scalar or [n]); shape (nx, ny). Optional x_extra
-    [nb, 2], m_extra: extra mass (e.g. the WCSPH boundary particles at the solid cell centres)
-    added to the density grid, so fluid next to a wall sees a full neighbourhood. With
-    wall_pressure=True the extra particles also enter the pressure grid, each with the
-    Shepard mean of the fluid pressures around it, p_w = sum_j p_j w_c / sum_j w_c read off
-    the grid at x_w (a grid version of the boundary pressure extrapolation of Adami, Hu &
-    Adams 2012, without its hydrostatic term; 0 where the fluid weight is below min_weight),
-    so the pressure grid does not drop to zero at walls.
-    Returns (p_grid (nx, ny), rho_grid (nx, ny), rho_particles [n], p_particles [n]).
-    """
-    if scratch is None:
-        scratch = make_scratch(shape)
-    rho_grid = np.zeros(shape)
-    density_bspline(x, m, dx, rho_grid, scratch, order)
-    if x_extra is not None and len(x_extra):
-        extra = np.zeros(shape)
-        density_bspline(np.ascontiguousarray(x_extra, dtype=np.float64), m if m_extra is None else m_extra,
-                        dx, extra, scratch, order)
-        rho_grid += extra
-    rho_p = np.empty(x.shape[0])
-    interp_bspline(rho_grid, dx, x, rho_p, order)
-    p_p = np.empty(x.shape[0])
-    pseudo_pressure(rho_p, float(rho0), float(p0), float(gamma), p_p)
-    p_grid = np.zeros(shape)
-    splat_bspline(x, p_p, dx, p_grid, scratch, order)
-    if wall_pressure and x_extra is not None and len(x_extra):
-        xw = np.ascontiguousarray(x_extra, dtype=np.float64)
-        wsum = np.zeros(shape)
-        splat_bspline(x, np.ones(x.shape[0]), dx, wsum, scratch, order)
-        num = np.empty(xw.shape[0])
-        den = np.empty(xw.shape[0])
-        interp_bspline(p_grid, dx, xw, num, order)
-        interp_bspline(wsum, dx, xw, den, order)
-        p_w = np.where(den > min_weight, num / np.maximum(den, min_weight), 0.0)
-        wall = np.zeros(shape)
-        splat_bspline(xw, p_w, dx, wall, scratch, order)
-        p_grid += wall
-    return p_grid, rho_grid, rho_p, p_p
