@@ -95,7 +95,7 @@ class GenerateConfig(_Strict):
     pressure_source: Literal["pseudo", "actual"] = "pseudo"
     samples: Literal["cells", "frames"] = "cells"  # per-cell rows (thesis) or whole frames (nnsph.data.frames)
     # std of a Gaussian displacement [cells] of every particle before a frame's features and targets are
-    # computed (both from the displaced state): training on disturbed states for rollouts (issue 7)
+    # computed (both from the displaced state): training on disturbed states for rollouts
     position_noise: float = Field(0.0, ge=0.0, le=0.5)
     frames: int | None = Field(None, ge=1, le=100_000, description="override every scene's frame count")
     p0: float | Literal["auto"] = "auto"   # pseudo-pressure stiffness; auto: Tait B of the first source

@@ -113,10 +113,9 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     scene's whole run, the mean per step over it, as Table 6.1 ("average time per operation
     each time step", the dam break of 5.2). A short window is not representative: on the thesis
     dam break WCSPH costs about twice as much per step once the column has collapsed as in the
-    first 0.2 s, while the column is still a lattice (measured: 125 us at step 100, 240-275 us
-    at steps 1000-9000, with 10-11 neighbours per particle throughout, so it is the disorder
-    that costs: branch prediction and memory order in the pair loops); the neural step stays
-    at 120-155 us.
+    first 0.2 s, while the column is still a lattice (with the same number of neighbours per
+    particle: it is the disorder that costs, branch prediction and memory order in the pair
+    loops; docs/benchmarks.md has the figures); the neural step's cost stays flat.
     Returns {"scene", "n_fluid", "grid", "threads", "backend", "clock", "steps", "active_cells_mean",
     "wcsph": {op: ms, "overall"}, "neural": {op: ms, "overall"}, "ops_sum": {"wcsph", "neural"},
     "shared": {"wcsph": {...}, "neural": {...}}, "ratio" (neural / WCSPH overall), "thesis":

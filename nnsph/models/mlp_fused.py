@@ -12,9 +12,9 @@ so callers pass features as computed.
   vectorise without SVML (5x slower here). float32 like the torch weights.
 - `TorchMLP`: `torch.addmm` / `torch.tanh` with `out=` into preallocated activations.
 
-Measured (1 thread, process time, `forward` alone on the 18-20-20-20-2 net; Xeon 2.1 GHz with AVX-512, torch 2.13 / oneDNN): fused Numba ~180-200 ns per row at every
-size, torch ~230-365 ns (300 rows: 0.061 vs 0.110 ms; 700: 0.144 vs 0.198; 5000: 0.89 vs 1.16;
-100k: 19.8 vs 33.3 ms), so Numba is the default. Both agree with `MLP.forward` to < 1e-6.
+Numba is the default because it is the faster of the two at every row count on one thread
+(`python benchmarks/neural.py`; figures with their host in docs/benchmarks.md). Both agree with
+`MLP.forward` to < 1e-6.
 """
 
 from __future__ import annotations

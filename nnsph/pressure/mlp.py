@@ -200,8 +200,7 @@ def neural_pressure_fused(x, dx, h, m0, rho0, p0, gamma, V0, corner, wts, q, scr
                           bias, scale, written, n_written, f_grid, rho_out, p_out, f_out):
     """Steps 1-4 of the neural pressure force in one call: the same kernels, in the same order,
     as `NeuralPressure`'s per-operation path (so the same result to the bit), without the
-    Python dispatch between them (about 10 calls; the fused call measured 0.79-0.93x of the
-    per-operation one at the thesis's 512 particles).
+    Python dispatch between them (about 10 calls, which dominate at the thesis's 512 particles).
 
     x [n, 2] fluid positions; corner, wts, q [n] splat buffers (`GridWorkspace`); scratch
     [>= threads, >= nx * ny], threads = numba.get_num_threads(); grids (nx, ny) rho_grid,

@@ -11,7 +11,7 @@ wall column without the hydrostatic gradient and pumped a circulation along the 
 resting pool; Akinci's one-sided p_i / rho_i^2 halves the floor's push, so the bottom rows
 compress to twice their hydrostatic pressure. m_b = m: wall particles continue the fluid
 lattice, so a fluid particle at rest beside a wall sums to rho0. The push of the walls is part
-of the per-particle pressure force that later issues use as ground truth.
+of the per-particle pressure force that the learned models use as ground truth.
 
 Artificial viscosity (Becker & Teschner 2007 eqs. 11-12):
     a_i = -sum_j m_j Pi_ij grad W_ij,
