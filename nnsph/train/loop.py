@@ -17,6 +17,11 @@ A resume continues from the checkpoint's last finished epoch. It refuses another
 another dataset (metadata hash) and a config that differs in any key but ``Architecture.
 resumable`` (``epochs``), naming the differing keys. A non-finite training cost stops the run;
 the checkpoint keeps the last finite epoch.
+
+A new architecture is a module ``nnsph/train/<name>.py`` with its config dataclass, a class
+that implements `Trainer` and ``ARCH = Architecture(...)``, plus one `register` line in
+`nnsph.train.registry`. What an epoch is (one pass over the samples, or a number of batches of
+unrolled multi-step windows) is the trainer's choice; ``n_train`` is what it counts per epoch.
 """
 
 from __future__ import annotations
@@ -154,8 +159,9 @@ class TrainResult:
         extra = {k: v for k, v in last.items() if k not in ("epoch", "train_cost", "test_cost", "seconds",
                                                              "train_seconds", "samples_per_s")}
         lines = [
-            f"[bold]trained[/bold] {self.architecture}: {_count(len(self.history), 'epoch')} ({self.epochs_this_run} this run) "
-            f"on {self.n_train:,} {u}s, tested on {self.n_test:,}, in {self.seconds:.1f} s",
+            f"[bold]trained[/bold] {self.architecture}: {_count(len(self.history), 'epoch')} "
+            f"({self.epochs_this_run} this run) on {self.n_train:,} {u}s, tested on {self.n_test:,}, "
+            f"in {self.seconds:.1f} s",
             f"  speed: {self.samples_per_s:,.0f} {u}s/s (optimizer steps), "
             f"{self.samples_per_s_overall:,.0f} {u}s/s with per-epoch evaluation",
             f"  final cost per {u}: train {_fmt(self.train_cost)}, test {_fmt(self.test_cost)}",

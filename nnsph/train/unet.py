@@ -124,6 +124,10 @@ def _forward_masked(net, inputs: torch.Tensor, div: torch.Tensor) -> torch.Tenso
     return net(inputs / div[None, :, None, None]) * active_mask(inputs[:, 0])[:, None]
 
 
+def _ratio(a: float, b: float) -> float:
+    return a / b if b else math.nan
+
+
 def _zero_force(inputs: torch.Tensor) -> torch.Tensor:
     """The zero-force prediction, the reference of the ``*_force_rel`` columns."""
     return torch.zeros((inputs.shape[0], 2, *inputs.shape[2:]))
@@ -199,7 +203,8 @@ class UNetTrainer:
         te = self._costs(self.net, self.te_idx) if self.n_test else (math.nan,) * 3
         return {"train_cost": tr[0], "test_cost": te[0], "train_force": tr[1], "test_force": te[1],
                 "train_div": tr[2], "test_div": te[2],
-                "train_force_rel": tr[1] / self.zero_force[0], "test_force_rel": te[1] / self.zero_force[1]}
+                "train_force_rel": _ratio(tr[1], self.zero_force[0]),
+                "test_force_rel": _ratio(te[1], self.zero_force[1])}
 
     def save_model(self, out_dir: Path, history: list[dict]) -> Path:
         force_max = self.cost_args[0]
