@@ -38,7 +38,7 @@ _SCALE_SAMPLE_FRAMES = 60  # frames sampled for the colour scale of a video
 # ---------------------------------------------------------------- helpers
 
 
-def _extent(traj: Trajectory) -> tuple[float, float, float, float]:
+def domain_extent(traj: Trajectory) -> tuple[float, float, float, float]:
     """(xmin, xmax, ymin, ymax): the domain from attrs, else the finite data bounds plus 2 %."""
     if "domain_cells" in traj.attrs and "cell_size" in traj.attrs:
         nx, ny = traj.attrs["domain_cells"]
@@ -50,13 +50,13 @@ def _extent(traj: Trajectory) -> tuple[float, float, float, float]:
     return lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad
 
 
-def _spacing(traj: Trajectory) -> float:
+def particle_spacing(traj: Trajectory) -> float:
     """Particle spacing [length]: one particle per cell, else sqrt(area / count) of the initial fluid."""
     if "cell_size" in traj.attrs:
         return float(traj.attrs["cell_size"])
     x = traj.positions[0, traj.fluid]
     if len(x) < 2:
-        xmin, xmax, _, _ = _extent(traj)
+        xmin, xmax, _, _ = domain_extent(traj)
         return (xmax - xmin) / 50
     area = np.prod(np.ptp(x, axis=0) + 1e-12)
     return float(np.sqrt(area / len(x)))
@@ -88,7 +88,7 @@ class _Panel:
         and labels without a backing box."""
         self.traj = traj
         self.fluid = traj.fluid
-        x0, x1, y0, y1 = extent = _extent(traj)
+        x0, x1, y0, y1 = extent = domain_extent(traj)
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
         ax.set_aspect("equal")
@@ -97,7 +97,7 @@ class _Panel:
         # Marker sizes in points from the axes' size, so dots are about one particle spacing wide.
         pos, fig = ax.get_position(), ax.figure
         pts_per_unit = 72 * min(pos.width * fig.get_figwidth() / (x1 - x0), pos.height * fig.get_figheight() / (y1 - y0))
-        diameter = _spacing(traj) * pts_per_unit
+        diameter = particle_spacing(traj) * pts_per_unit
         if "domain_cells" in traj.attrs:
             solid = solid_mask_from_attrs(traj.attrs)
             ax.imshow(
@@ -248,13 +248,13 @@ def _video(trajs: Sequence[Trajectory], labels: Sequence[str | None], path, fps:
 
     with atomic_path(path) as tmp:
         if suffix == ".mp4":
-            _write_mp4(tmp, frames(), (width, height), fps)
+            write_mp4(tmp, frames(), (width, height), fps)
         else:
-            _write_gif(tmp, frames(), fps)
+            write_gif(tmp, frames(), fps)
     return path
 
 
-def _write_mp4(path: Path, frames, size: tuple[int, int], fps: float) -> None:
+def write_mp4(path: Path, frames, size: tuple[int, int], fps: float) -> None:
     import imageio_ffmpeg
 
     # Frame sizes are even by construction (VIDEO_PANEL_IN * DPI), so no rescaling: block size 1.
@@ -270,7 +270,7 @@ def _write_mp4(path: Path, frames, size: tuple[int, int], fps: float) -> None:
         writer.close()
 
 
-def _write_gif(path: Path, frames, fps: float) -> None:
+def write_gif(path: Path, frames, fps: float) -> None:
     from PIL import Image
 
     # Palette images keep memory at one byte per pixel until the GIF is written at the end.

@@ -1,11 +1,18 @@
 """Run a scene to a trajectory: the frame loop, progress reporting and output files.
 
-Orchestration only; the physics lives in nnsph.sph and the injected pressure model.
+Orchestration only; the physics lives in nnsph.sph and the injected pressure model. A run
+given an output folder appends its frames to DIR/trajectory.h5 as they come
+(`nnsph.io.trajectory.TrajectoryWriter`) and, in the main thread, turns SIGINT and SIGTERM
+into a clean stop: the current frame is finished, the file gets status "interrupted", and
+`RunInterrupted` (a KeyboardInterrupt) carries the result to the caller.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,35 +22,82 @@ import numpy as np
 
 import nnsph
 from nnsph.io.atomic import write_text
-from nnsph.io.trajectory import FrameRecorder, Trajectory, write_trajectory
+from nnsph.io.trajectory import TRAJECTORY_FILE, FrameRecorder, Trajectory, TrajectoryWriter, write_trajectory
 from nnsph.scene.config import Scene, scene_to_toml
 from nnsph.pressure.base import PressureModel
 from nnsph.simulation import Simulation, SimulationError, make_simulation
 from nnsph.sph.params import SPHParams
 from nnsph.util.timers import Timers
 
+OK, INTERRUPTED = "ok", "interrupted"  # run statuses; a failed run's status is its diagnostic
+FLUSH_EVERY = 10  # frames between flushes of an incremental trajectory file
+
 
 @dataclass(frozen=True)
 class RunResult:
     trajectory: Trajectory
-    status: str              # "ok" or the blow-up diagnostic
+    status: str              # "ok", "interrupted", or the diagnostic that stopped the run
     steps: int
     seconds: float
     n_clipped: int           # particle-steps where collision enforcement zeroed a velocity
+    path: Path | None = None  # the trajectory file written as the run went, if any
 
     @property
     def ok(self) -> bool:
-        return self.status == "ok"
+        return self.status == OK
 
     @property
     def steps_per_s(self) -> float:
         return self.steps / max(self.seconds, 1e-9)
 
 
-class _FrameSink:
-    """Copies the sorted simulation state into original particle order, fluid then boundary."""
+class RunInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped a run after a whole frame; `.result` holds the frames kept
+    (also in `.result.path`), `.signum` the signal, so a CLI can exit 128 + signum."""
 
-    def __init__(self, sim: Simulation, n_frames: int):
+    def __init__(self, result: RunResult, signum: int):
+        self.result, self.signum = result, signum
+        where = f" in {result.path}" if result.path else ""
+        super().__init__(f"interrupted by {signal.Signals(signum).name}: kept {result.trajectory.n_frames} "
+                         f"frame(s){where}")
+
+
+class _SignalLatch:
+    """While active (main thread only), SIGINT and SIGTERM set `signum` instead of raising; a
+    second signal raises KeyboardInterrupt at once. Signals the process ignores stay ignored."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.signum: int | None = None
+        self.saved: dict[int, object] = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self) -> "_SignalLatch":
+        if self.enabled:
+            for sig in self.SIGNALS:
+                old = signal.getsignal(sig)
+                if old is not signal.SIG_IGN:
+                    self.saved[sig] = old
+                    signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        for sig, old in self.saved.items():
+            signal.signal(sig, old)
+        return False
+
+
+class _FrameSink:
+    """Copies the sorted simulation state into original particle order, fluid then boundary,
+    into the in-memory recorder and, if given, the incremental trajectory file."""
+
+    def __init__(self, sim: Simulation, n_frames: int, writer_factory=None):
         nf, nb = sim.n_fluid, len(sim.xb)
         self.nf = nf
         self.rec = FrameRecorder(n_frames, nf + nb)
@@ -54,6 +108,7 @@ class _FrameSink:
         self.p = np.zeros(nf + nb)
         self.x[nf:] = sim.xb
         self.kinds = np.concatenate([np.zeros(nf, np.int8), np.ones(nb, np.int8)])
+        self.writer: TrajectoryWriter | None = writer_factory(self.kinds) if writer_factory else None
 
     def record(self, sim: Simulation) -> None:
         ids = sim.ids
@@ -63,19 +118,40 @@ class _FrameSink:
         self.rho[ids] = sim.rho
         self.p[ids] = sim.p
         self.rec.record(sim.t, self.x, self.v, self.f, self.rho, self.p)
+        if self.writer is not None:
+            self.writer.append(sim.t, self.x, self.v, self.f, self.rho, self.p)
+
+
+def _static_attrs(scene: Scene, sim: Simulation, solver: str) -> dict:
+    return {
+        "solver": solver,
+        "cell_size": scene.dx,
+        "domain_cells": list(scene.shape),
+        "wall": scene.domain.wall,
+        "obstacles": np.array([[*o.min, *o.max] for o in scene.obstacle], dtype=np.float64).reshape(-1, 4),
+        "particle_mass": sim.params.m,
+        "rest_density": sim.params.rho0,
+        "dt": sim.params.dt,
+    }
 
 
 def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: int | None = None,
              progress: bool = True, timers: Timers | None = None, solver_name: str | None = None,
              on_frame: Callable[[int, Simulation], None] | None = None, threads: int | None = None,
-             params: SPHParams | None = None) -> RunResult:
+             params: SPHParams | None = None, out_dir: str | os.PathLike | None = None) -> RunResult:
     """Run `scene` for `frames` frames (default: the scene's), recording frame k at t = k / fps.
 
     Each recorded frame holds the state and the pressure force computed from it (the force
     used for the next step), so (features, force) pairs are consistent. A failed health check
-    stops the run and the result keeps every frame recorded before it. `threads`: Numba
-    threads for this run (default: 1 below 3000 fluid particles, where thread start-up costs
-    more than it saves, else all).
+    (NaN or inf in the state or the forces, CFL, escape) stops the run and the result keeps
+    every frame recorded before it; no frame with a non-finite force is recorded. `threads`:
+    Numba threads for this run (default: 1 below 3000 fluid particles, where thread start-up
+    costs more than it saves, else all).
+
+    out_dir: write DIR/scene.toml, then append the frames to DIR/trajectory.h5 as they come,
+    status "running" until the end, then the final status. In the main thread, SIGINT or SIGTERM
+    then finish the current frame, close the file with status "interrupted" and raise
+    `RunInterrupted`.
     """
     sim = make_simulation(scene, pressure_model, timers=timers, params=params)
     set_threads(threads, sim.n_fluid)
@@ -83,43 +159,54 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
     frame_dt = 1.0 / scene.time.fps
     dt = sim.params.dt
     total_steps = int(np.ceil((n_frames - 1) * frame_dt / dt - 1e-9)) + 1
-    sink = _FrameSink(sim, n_frames)
-    status = "ok"
+    attrs = _static_attrs(scene, sim, solver_name or sim.pressure_model.name)
+    scene_text = scene_to_toml(scene)
+    factory = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        write_text(out / "scene.toml", scene_text)
+        factory = lambda kinds: TrajectoryWriter(out / TRAJECTORY_FILE, kinds, scene_text,  # noqa: E731
+                                                 nnsph.__version__, attrs, flush_every=FLUSH_EVERY)
+    sink = _FrameSink(sim, n_frames, factory)
+    status = OK
     t0 = time.perf_counter()
     bar = _progress(progress, f"{scene.name} [{sim.pressure_model.name}]", total_steps)
     k = 0
     try:
-        with bar:
+        with _SignalLatch(sink.writer is not None) as latch, bar:
             while True:
                 sim.prepare()
                 if sim.t >= k * frame_dt - 0.5 * dt:
+                    sim.check_forces()  # a recorded frame never shows a non-finite force
                     sink.record(sim)
                     if on_frame is not None:
                         on_frame(k, sim)
                     k += 1
                     if k == n_frames:
                         break
+                    if latch.signum is not None:
+                        status = INTERRUPTED
+                        break
                 sim.integrate()
                 sim.check()
                 bar.advance(sim.step_count)
     except SimulationError as err:
         status = str(err)
+    except BaseException as exc:
+        if sink.writer is not None:
+            with contextlib.suppress(Exception):  # the first error is the one to report
+                sink.writer.close(INTERRUPTED if isinstance(exc, KeyboardInterrupt) else
+                                  f"failed: {type(exc).__name__}: {exc}", {"steps": sim.step_count})
+        raise
     seconds = time.perf_counter() - t0
-    attrs = {
-        "solver": solver_name or sim.pressure_model.name,
-        "status": status,
-        "cell_size": scene.dx,
-        "domain_cells": list(scene.shape),
-        "wall": scene.domain.wall,
-        "obstacles": np.array([[*o.min, *o.max] for o in scene.obstacle], dtype=np.float64).reshape(-1, 4),
-        "particle_mass": sim.params.m,
-        "rest_density": sim.params.rho0,
-        "dt": dt,
-        "steps": sim.step_count,
-        "n_clipped": sim.n_clipped,
-    }
-    traj = sink.rec.to_trajectory(sink.kinds, scene_to_toml(scene), nnsph.__version__, attrs)
-    return RunResult(traj, status, sim.step_count, seconds, sim.n_clipped)
+    final = {"status": status, "steps": sim.step_count, "n_clipped": sim.n_clipped}
+    path = sink.writer.close(status, final) if sink.writer is not None else None
+    traj = sink.rec.to_trajectory(sink.kinds, scene_text, nnsph.__version__, {**attrs, **final})
+    result = RunResult(traj, status, sim.step_count, seconds, sim.n_clipped, path)
+    if status == INTERRUPTED:
+        raise RunInterrupted(result, latch.signum)
+    return result
 
 
 def set_threads(threads: int | None, n_fluid: int) -> int:
@@ -133,8 +220,11 @@ def set_threads(threads: int | None, n_fluid: int) -> int:
 
 
 def write_run(out_dir: str | os.PathLike, scene: Scene, result: RunResult) -> Path:
-    """Write DIR/scene.toml (resolved) and DIR/trajectory.h5, both atomically."""
+    """Write DIR/scene.toml (resolved) and DIR/trajectory.h5, both atomically (a run given
+    `simulate(out_dir=DIR)` has written them already: the file is returned as it is)."""
     out = Path(out_dir)
+    if result.path is not None and Path(result.path).resolve() == (out / TRAJECTORY_FILE).resolve():
+        return Path(result.path)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "scene.toml", scene_to_toml(scene))
     return write_trajectory(out / "trajectory.h5", result.trajectory)

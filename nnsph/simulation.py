@@ -18,7 +18,7 @@ from nnsph.scene.config import Scene
 from nnsph.scene.seeding import initial_fluid
 from nnsph.sph.boundary import boundary_particles
 from nnsph.sph.forces import viscosity
-from nnsph.sph.integrator import advance, health
+from nnsph.sph.integrator import advance, health, non_finite_forces
 from nnsph.sph.neighbours import Neighbours, gather_int, gather_rows
 from nnsph.sph.params import SPHParams
 from nnsph.util.timers import Timers
@@ -118,14 +118,33 @@ class Simulation:
         self.step_count += 1
         self.timers.steps += 1
 
+    FORCE_FIELDS = ("density", "pressure", "pressure force", "viscous acceleration")
+
+    def check_forces(self, step: int | None = None) -> None:
+        """Stop with a diagnostic naming the field, the step and the particle if the pressure
+        model's outputs (`forces`, computed at the start of `step`, default the current one)
+        hold a NaN or inf."""
+        fo = self.forces
+        n_bad, k, first = non_finite_forces(fo.rho, fo.p, fo.f, fo.a_visc)
+        if n_bad:
+            step = self.step_count if step is None else step
+            value = (fo.rho, fo.p, fo.f, fo.a_visc)[k][first]
+            raise SimulationError(f"NaN check failed at step {step} (t = {step * self.params.dt:.4f} s): non-finite "
+                                  f"{self.FORCE_FIELDS[k]} ({value}) at particle {int(self.ids[first])}, "
+                                  f"{n_bad} particle(s) in all", step, "nan")
+
     def check(self) -> None:
-        """Stop with a diagnostic on NaN, a CFL violation or a particle outside the domain."""
+        """Stop with a diagnostic on NaN or inf in the forces (of the state before the step) or the
+        state, a CFL violation or a particle outside the domain."""
+        self.check_forces(self.step_count - 1)
         P = self.params
         n_nan, vmax, n_out, first = health(self.x, self.v, P.width, P.height)
         where = f"at step {self.step_count} (t = {self.t:.4f} s)"
         if n_nan:
-            raise SimulationError(f"NaN check failed {where}: {n_nan} particle(s) have NaN position or "
-                                  f"velocity (first: particle {int(self.ids[first])})", self.step_count, "nan")
+            field, value = ("position", self.x[first]) if not np.isfinite(self.x[first]).all() else \
+                ("velocity", self.v[first])
+            raise SimulationError(f"NaN check failed {where}: non-finite {field} ({value}) at particle "
+                                  f"{int(self.ids[first])}, {n_nan} particle(s) in all", self.step_count, "nan")
         if vmax > P.max_speed:
             raise SimulationError(f"CFL check failed {where}: max speed {vmax:.3g} exceeds cfl h / dt = "
                                   f"{P.max_speed:.3g}; reduce dt or check the scene", self.step_count, "cfl")

@@ -9,6 +9,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from nnsph.cli.common import check_out_dir
+
 dataset_app = typer.Typer(add_completion=False, no_args_is_help=True,
                           help="Inspect and plot training-data folders (metadata.json + shards).")
 
@@ -108,6 +110,7 @@ def plot_command(
     from nnsph.data.plots import plot_dataset
 
     console = _console()
+    check_out_dir(out if out is not None else Path(dataset) / "plots")
     if column not in ("all", "centre", "center"):
         _fail(console, f"--column must be all or centre, got {column!r}")
     try:
@@ -134,6 +137,7 @@ def export_command(
     from nnsph.io.trajectory import TrajectoryError
 
     console = _console()
+    check_out_dir(out)
     try:
         meta = export_lagrangebench(run_dirs, out, n_valid=valid, n_test=test, case=case)
     except (TrajectoryError, ExportError) as exc:

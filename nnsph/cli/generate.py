@@ -9,7 +9,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-console = Console()
+from nnsph.cli.common import check_out_dir, fail
+
+console = Console(soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
@@ -30,6 +32,7 @@ def register(app: typer.Typer) -> None:
         """Run the config's simulations (one Dask task each) and write DIR/metadata.json + shard-*.h5."""
         from nnsph.data.dataset import DatasetError
         from nnsph.data.generate import GenerateConfigError, bundled_configs, generate, load_config, plan
+        from nnsph.data.resume import ResumeError
 
         if list_:
             t = Table("config", "simulations", "variations", "pressure", "file")
@@ -41,22 +44,20 @@ def register(app: typer.Typer) -> None:
             console.print(t)
             return
         if config is None or out is None:
-            console.print("[red]error:[/red] CONFIG and --out are required (or --list)")
-            raise typer.Exit(2)
+            fail("CONFIG and --out are required (or --list)")
         if samples not in (None, "cells", "frames"):
-            console.print(f"[red]error:[/red] --samples must be cells or frames, not {samples!r}")
-            raise typer.Exit(2)
+            fail(f"--samples must be cells or frames, not {samples!r}")
+        check_out_dir(out)
         try:
             cfg, path = load_config(config)
             meta = generate(cfg, out, workers=workers, scheduler=scheduler, resume=resume, frames=frames,
                             samples=samples)
-        except (GenerateConfigError, DatasetError) as err:
-            console.print(f"[red]error:[/red] {err}")
-            raise typer.Exit(2)
+        except (GenerateConfigError, DatasetError, ResumeError) as err:
+            fail(str(err))
         c = meta["counts"]
         kind = "whole-frame samples" if meta.get("layout") == "frames" else "samples after dropping all-zero cells"
         console.print(f"{cfg.name}: {c['simulations_run']} simulations ({c['sims']} variations), {c['frames']} frames, "
                       f"{c['samples']:,} {kind}; bounds |p| <= "
                       f"{meta['normalization']['pressure_max']:.4g}, |f| <= {meta['normalization']['force_max']:.4g}"
                       + (f"; [red]{c['failed_simulations']} simulation(s) stopped early[/red]"
-                         if c["failed_simulations"] else "") + f"\nwrote {out}/metadata.json")
+                         if c["failed_simulations"] else "") + f"\nwrote {out}/metadata.json", highlight=False)

@@ -1,4 +1,4 @@
-"""`nnsph` command-line entry point (Typer + Rich)."""
+"""`nnsph` command-line entry point (Typer + Rich); exit codes as in `nnsph.cli.common`."""
 
 from __future__ import annotations
 
@@ -9,14 +9,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Neural-network-driven particle fluid simulation (2D WCSPH + learned pressure forces).")
-console = Console()
+from nnsph.cli.common import EXIT_FAILED, App, check_out_dir, check_out_file, fail, run_folder
 
-
-def fail(message: str) -> None:
-    console.print(f"[red]error:[/red] {message}")
-    raise typer.Exit(2)
+app = App(add_completion=False, no_args_is_help=True,
+          help="Neural-network-driven particle fluid simulation (2D WCSPH + learned pressure forces).")
+console = Console(soft_wrap=True)
 
 
 @app.command("scenes")
@@ -45,24 +42,28 @@ def simulate_cmd(
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Numba threads (default: auto)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
-    """Run a scene and write DIR/scene.toml and DIR/trajectory.h5."""
-    from nnsph.run import simulate, write_run
+    """Run a scene and write DIR/scene.toml and DIR/trajectory.h5 (frames appended as they come;
+    Ctrl-C or SIGTERM keeps the frames so far, status "interrupted")."""
+    from rich.markup import escape
+
+    from nnsph.run import simulate
     from nnsph.scene.config import SceneError, load_scene
 
+    if out is not None:
+        check_out_dir(out)
     try:
         sc = load_scene(scene, set_)
     except SceneError as err:
         fail(str(err))
     pressure_model = _pressure_model(solver, model, sc)
-    res = simulate(sc, pressure_model, frames=frames, progress=not quiet, threads=threads)
-    out = out or Path("runs") / f"{sc.name}-{solver}"
-    path = write_run(out, sc, res)
-    status = "[green]ok[/green]" if res.ok else f"[red]stopped[/red]: {res.status}"
+    out = out or run_folder("runs", f"{sc.name}-{solver}")
+    res = simulate(sc, pressure_model, frames=frames, progress=not quiet, threads=threads, out_dir=out)
+    status = "[green]ok[/green]" if res.ok else f"[red]stopped[/red]: {escape(res.status)}"
     console.print(f"{sc.name}: {res.trajectory.n_frames} frames, {res.steps} steps in {res.seconds:.1f} s "
                   f"({res.steps_per_s:.0f} steps/s), {int((res.trajectory.kinds == 0).sum())} fluid particles; "
-                  f"{status}\nwrote {path}")
+                  f"{status}\nwrote {res.path}", highlight=False)
     if not res.ok:
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FAILED)
 
 
 def _pressure_model(solver: str, model: Optional[Path], scene):
@@ -85,26 +86,92 @@ def render_cmd(
     run_dir: Path = typer.Argument(..., help="a run folder holding trajectory.h5 (or the file itself)"),
     video: Optional[Path] = typer.Option(None, "--video", help="write an animation (.mp4 or .gif)"),
     strip: Optional[str] = typer.Option(None, "--strip", help="write a frame strip, e.g. every=40"),
+    fields: Optional[str] = typer.Option(None, "--fields", help="draw a grid field under the particles: density | "
+                                         "pseudo_pressure | flags | force (the model's cell forces as arrows)"),
+    model: Optional[str] = typer.Option(None, "--model", help="model folder for --fields force / pseudo_pressure "
+                                        "(default for force: the bundled model)"),
 ) -> None:
-    """Render a run as a video and/or a frame strip (thesis Figures 5.3-5.5)."""
+    """Render a run as a video and/or a frame strip (thesis Figures 5.3-5.5), or with --fields the
+    grid quantities the model sees under the particles (thesis 5.5.1)."""
     from nnsph.io.trajectory import TrajectoryError, read_trajectory
     from nnsph.render import render_strip, render_video
 
     path = run_dir / "trajectory.h5" if run_dir.is_dir() else run_dir
+    if video is not None:
+        check_out_file(video, "--video")
+        if video.suffix.lower() not in (".mp4", ".gif"):
+            fail(f"--video {video}: the suffix must be .mp4 or .gif")
+    every = _parse_every(strip) if strip is not None else None
+    if video is None and strip is None:
+        video, every = path.parent / ("video.mp4" if fields is None else f"fields_{fields}.mp4"), 40
+    check_out_dir(path.parent, "RUN_DIR")
     try:
         traj = read_trajectory(path)
     except TrajectoryError as err:
         fail(str(err))
-    if video is None and strip is None:
-        video, strip = path.parent / "video.mp4", "every=40"
-    if strip is not None:
-        every = _parse_every(strip)
+    if fields is not None:
+        _render_fields(traj, path.parent, fields, model, every, video)
+        return
+    if every is not None:
         png = render_strip(traj, path.parent / f"strip_every{every}.png", every=every)
-        console.print(f"wrote {png}")
+        console.print(f"wrote {png}", highlight=False)
     if video is not None:
-        if video.suffix.lower() not in (".mp4", ".gif"):
-            fail(f"--video {video}: the suffix must be .mp4 or .gif")
-        console.print(f"wrote {render_video(traj, video)}")
+        console.print(f"wrote {render_video(traj, video)}", highlight=False)
+
+
+def _render_fields(traj, folder: Path, field: str, model: Optional[str], every: Optional[int],
+                   video: Optional[Path]) -> None:
+    from nnsph.render_fields import FIELDS, FieldError, FieldSource, render_field_strip, render_field_video
+
+    if field not in FIELDS:
+        fail(f"--fields must be one of {' | '.join(FIELDS)}, got {field!r}")
+    built = None
+    if field == "force" or model is not None:
+        import tomllib
+
+        from nnsph.pressure.factory import pressure_model
+        from nnsph.scene.config import SceneError, scene_from_dict
+
+        try:
+            built = pressure_model(scene_from_dict(tomllib.loads(traj.scene), source=f"{folder}: scene"), model)
+        except (ValueError, SceneError) as err:  # ModelFileError, ModelSpecError
+            fail(str(err))
+    try:
+        src = FieldSource(traj, field, built)
+        if every is not None:
+            png = render_field_strip(src, folder / f"fields_{field}_every{every}.png", every=every)
+            console.print(f"wrote {png}", highlight=False)
+        if video is not None:
+            console.print(f"wrote {render_field_video(src, video, fps=_fps(traj))}", highlight=False)
+    except FieldError as err:
+        fail(str(err))
+
+
+def _fps(traj) -> float:
+    times = traj.times
+    return float(1.0 / (times[1] - times[0])) if len(times) > 1 and times[1] > times[0] else 30.0
+
+
+@app.command("export-vtk")
+def export_vtk_cmd(
+    run_dir: Path = typer.Argument(..., help="a run folder holding trajectory.h5 (or the file itself)"),
+    out: Path = typer.Option(..., "--out", help="folder for frame_KKKKK.vtu and trajectory.pvd"),
+    every: int = typer.Option(1, "--every", min=1, help="export every N-th frame"),
+) -> None:
+    """Write a run as VTK files for ParaView: one .vtu per frame (positions, velocity, density,
+    pressure, pressure force, kind) and a .pvd time series."""
+    from nnsph.io.trajectory import TrajectoryError, read_trajectory
+    from nnsph.io.vtk import export_vtk
+
+    check_out_dir(out)
+    try:
+        traj = read_trajectory(run_dir)
+    except TrajectoryError as err:
+        fail(str(err))
+    paths = export_vtk(traj, out, every=every)
+    status = traj.attrs.get("status", "-")
+    console.print(f"{len(paths) - 1} frame(s) of {traj.n_frames} ({traj.n_particles} particles, status {status}) "
+                  f"-> {out}; open {paths[-1]} in ParaView", highlight=False)
 
 
 def _parse_every(spec: str) -> int:
@@ -122,6 +189,7 @@ def demo_cmd(
     """The bundled dam break with the bundled neural model and WCSPH: video, strip, metrics, timing in OUT."""
     from nnsph.demo import run_demo
 
+    check_out_dir(out)
     run_demo(out, frames=frames, console=console)
 
 

@@ -10,6 +10,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from nnsph.cli.common import check_out_dir, check_out_file, run_folder
+
 MODEL_HELP = ('Trained model folder (or model.pt); presets: "oracle" replays the ground-truth cell forces, '
               '"grid_eos" is the network-free grid-pressure baseline, "thesis" the bundled thesis model 3; '
               'default: the bundled model.')
@@ -49,8 +51,10 @@ def evaluate_command(
     from nnsph.pressure.factory import pressure_model
 
     console = Console(soft_wrap=True, width=max(Console().width, 100))
+    if out is not None:
+        check_out_dir(out)
     sc = _load_scene(console, scene, set_)
-    out = out or Path("eval") / sc.name
+    out = out or run_folder("eval", sc.name)
     try:
         built = pressure_model(sc, model)
     except (ModelFileError, ModelSpecError) as err:
@@ -143,6 +147,8 @@ def bench_command(
     from nnsph.models.modelfile import ModelFileError, ModelSpecError
 
     console = Console(soft_wrap=True, width=max(Console().width, 110))  # the table needs ~100 columns
+    if json_path is not None:
+        check_out_file(json_path, "--json")
     if backend not in BACKENDS:
         raise typer.BadParameter(f"expected one of {', '.join(BACKENDS)}, got {backend!r}", param_hint="--backend")
     if clock not in (None, "process", "wall"):

@@ -7,6 +7,8 @@ from typing import Optional
 
 import typer
 
+from nnsph.cli.common import check_out_dir, fail
+
 
 def register(app: typer.Typer) -> None:
     @app.command("reproduce")
@@ -19,7 +21,12 @@ def register(app: typer.Typer) -> None:
         """Datasets, trainings and evaluations of thesis chapter 5; writes OUT/report.md."""
         from nnsph.reproduce import SCALES, reproduce
 
+        from nnsph.data.resume import ResumeError
+
         if scale not in SCALES:
-            typer.echo(f"error: --scale must be one of {', '.join(SCALES)}, got {scale!r}", err=True)
-            raise typer.Exit(2)
-        reproduce(out, scale, resume=resume, workers=workers)
+            fail(f"--scale must be one of {', '.join(SCALES)}, got {scale!r}")
+        check_out_dir(out)
+        try:
+            reproduce(out, scale, resume=resume, workers=workers)
+        except ResumeError as err:
+            fail(str(err))

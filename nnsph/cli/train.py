@@ -9,6 +9,8 @@ from typing import Annotated, Any, Optional
 import typer
 from rich.console import Console
 
+from nnsph.cli.common import check_out_dir
+
 EXIT_BAD_INPUT = 2  # bad dataset, options, output folder or checkpoint
 EXIT_FAILED = 1  # the training itself failed (non-finite cost)
 EXIT_INTERRUPTED = 130
@@ -109,6 +111,7 @@ def train_command(
     from nnsph.train.loop import TrainError, TrainingDiverged, config_from_json, fit, read_checkpoint
     from nnsph.train.registry import architecture
 
+    check_out_dir(out)
     console = Console(soft_wrap=True)  # long paths stay copy-pasteable
     named = {"epochs": epochs, "seed": seed, "batch_size": batch_size, "lr": lr, "l2": l2, "width": width,
              "div_weight": div_weight, "lookahead": lookahead,

@@ -143,9 +143,11 @@ def read_metadata(dataset_dir) -> dict:
     """Read and validate ``DATASET_DIR/metadata.json``; errors are `DatasetError`."""
     path = Path(dataset_dir) / METADATA_NAME
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise DatasetError(f"{path}: not found (is {dataset_dir} a dataset folder?)") from None
+    except UnicodeDecodeError:
+        raise DatasetError(f"{path}: is not UTF-8 text; expected the dataset's JSON metadata") from None
     except OSError as exc:
         raise DatasetError(f"{path}: cannot be read ({exc.strerror})") from None
     try:

@@ -11,7 +11,10 @@ are applied to the recorded grids and force vectors, which on a square grid equa
 the rotated scene (tests/test_generate.py shows it) and is 4x cheaper.
 
 Every physical simulation is one Dask task writing one shard atomically; `resume` skips
-shards already on disk. Split: every (source, gravity multiplier, rotation) variation has its
+shards already on disk. Each shard records the generation config fields that decide its data
+(`generation_key`: name, frames, sources, augmentation, sample spec), their hash and the hash
+of its scene, and `resume` refuses a folder whose shards were made otherwise, naming the
+differing keys, before anything is written. Split: every (source, gravity multiplier, rotation) variation has its
 own `sim` id, and the test set is whole variations (`nnsph.data.dataset.choose_test_sims`).
 """
 
@@ -25,18 +28,20 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-import h5py
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 import nnsph
 from nnsph.data.dataset import DatasetError, read_metadata, write_metadata, write_shard
 from nnsph.data.frames import CHANNELS, LAYOUT, FrameGrids, write_frame_shard
+from nnsph.data.resume import check_resume, generation_key, provenance, read_shard_info
 from nnsph.grid.features import FEATURE_ORDER, GridWorkspace, active_cells, cell_features_at, flag_grid, \
     rotate_grid, rotate_vectors
 from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.run import simulate
-from nnsph.scene.config import Scene, SceneError, load_scene, scene_from_dict, scene_to_toml
+from nnsph.io.text import UnreadableFileError, read_text
+from nnsph.scene.config import Integer, Number, Scene, SceneError, format_validation, load_scene, scene_from_dict, \
+    scene_to_toml
 from nnsph.scene.generator import random_falling_scene
 from nnsph.scene.seeding import initial_fluid
 from nnsph.simulation import make_simulation
@@ -55,8 +60,8 @@ class Source(_Strict):
     """One bundled/path scene, or `random_falling` seeded random falling-fluid scenes (5.1)."""
 
     scene: str | None = None
-    random_falling: int | None = Field(None, ge=1, le=10_000, description="number of random scenes")
-    seed: int = Field(0, ge=0)
+    random_falling: Integer | None = Field(None, ge=1, le=10_000, description="number of random scenes")
+    seed: Integer = Field(0, ge=0)
 
     @model_validator(mode="after")
     def _one_kind(self):
@@ -66,8 +71,8 @@ class Source(_Strict):
 
 
 class Augment(_Strict):
-    rotations: tuple[int, ...] = (0,)
-    gravity_multipliers: tuple[float, ...] = (1.0,)
+    rotations: tuple[Integer, ...] = (0,)
+    gravity_multipliers: tuple[Number, ...] = (1.0,)
 
     @field_validator("rotations")
     @classmethod
@@ -86,8 +91,8 @@ class Augment(_Strict):
 
 
 class Split(_Strict):
-    test_fraction: float = Field(0.15, gt=0.0, lt=1.0)
-    test_sims: tuple[int, ...] | None = None
+    test_fraction: Number = Field(0.15, gt=0.0, lt=1.0)
+    test_sims: tuple[Integer, ...] | None = None
 
 
 class GenerateConfig(_Strict):
@@ -96,9 +101,9 @@ class GenerateConfig(_Strict):
     samples: Literal["cells", "frames"] = "cells"  # per-cell rows (thesis) or whole frames (nnsph.data.frames)
     # std of a Gaussian displacement [cells] of every particle before a frame's features and targets are
     # computed (both from the displaced state): training on disturbed states for rollouts
-    position_noise: float = Field(0.0, ge=0.0, le=0.5)
-    frames: int | None = Field(None, ge=1, le=100_000, description="override every scene's frame count")
-    p0: float | Literal["auto"] = "auto"   # pseudo-pressure stiffness; auto: Tait B of the first source
+    position_noise: Number = Field(0.0, ge=0.0, le=0.5)
+    frames: Integer | None = Field(None, ge=1, le=100_000, description="override every scene's frame count")
+    p0: Number | Literal["auto"] = "auto"   # pseudo-pressure stiffness; auto: Tait B of the first source
     source: tuple[Source, ...] = Field(..., min_length=1)
     augment: Augment = Augment()
     split: Split = Split()
@@ -120,6 +125,7 @@ class SimTask:
     sim_ids: tuple[int, ...]
     samples: str = "cells"
     position_noise: float = 0.0
+    generation: str = "{}"  # JSON of the config's `generation_key`, recorded in the shard
 
     @property
     def shard(self) -> str:
@@ -142,17 +148,15 @@ def load_config(name_or_path: str | Path) -> tuple[GenerateConfig, Path]:
     if not p.exists():
         raise GenerateConfigError(f"{p}: no such config file")
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(read_text(p, "generation config (TOML)"))
+    except UnreadableFileError as err:
+        raise GenerateConfigError(str(err)) from None
     except tomllib.TOMLDecodeError as err:
         raise GenerateConfigError(f"{p}: not valid TOML: {err}") from None
     try:
         cfg = GenerateConfig.model_validate(data)
     except ValidationError as err:
-        lines = [f"{p}: invalid generation config"]
-        for e in err.errors():
-            loc = ".".join(str(x) for x in e["loc"])
-            lines.append(f"  {loc}: {'unknown key' if e['type'] == 'extra_forbidden' else e['msg']}")
-        raise GenerateConfigError("\n".join(lines)) from None
+        raise GenerateConfigError(format_validation(err, str(p), "generation config")) from None
     if not cfg.name:
         cfg = cfg.model_copy(update={"name": p.stem})
     return cfg, p
@@ -185,6 +189,9 @@ def _with_gravity(scene: Scene, mult: float) -> Scene:
 
 def plan(cfg: GenerateConfig, frames: int | None = None, samples: str | None = None) -> list[SimTask]:
     """Expand sources x gravity multipliers into tasks; rotations ride along in each task."""
+    if samples is not None:
+        cfg = cfg.model_copy(update={"samples": samples})
+    generation = json.dumps(generation_key(cfg.model_dump(mode="json"), frames), sort_keys=True)
     bases = _base_scenes(cfg)
     p0 = bases[0][0].stiffness() if cfg.p0 == "auto" else float(cfg.p0)
     rotations = tuple(r // 90 for r in cfg.augment.rotations)
@@ -199,8 +206,8 @@ def plan(cfg: GenerateConfig, frames: int | None = None, samples: str | None = N
             i = len(tasks)
             ids = tuple(i * len(rotations) + r for r in range(len(rotations)))
             tasks.append(SimTask(i, scene_to_toml(_with_gravity(scene, mult)), label, seed, mult, rotations,
-                                 frames or cfg.frames, cfg.pressure_source, p0, ids, samples or cfg.samples,
-                                 cfg.position_noise))
+                                 frames or cfg.frames, cfg.pressure_source, p0, ids, cfg.samples,
+                                 cfg.position_noise, generation))
     return tasks
 
 
@@ -279,7 +286,7 @@ def run_task(task: SimTask, out_dir: str) -> dict:
         "gravity_multiplier": task.gravity_multiplier, "rotations": [90 * r for r in task.rotations],
         "sim_ids": list(task.sim_ids), "frames": res.trajectory.n_frames, "samples": int(len(feats)),
         "pressure_max": collect.p_max, "force_max": collect.f_max, "status": res.status,
-        "seconds": res.seconds,
+        "seconds": res.seconds, **provenance(task.generation, task.scene_toml),
     }
     write_shard(Path(out_dir) / task.shard, feats, targets, sim, frame, attrs={"info": json.dumps(info)})
     return info
@@ -296,22 +303,10 @@ def _run_frame_task(task: SimTask, scene: Scene, out_dir: str) -> dict:
         "sim_ids": list(task.sim_ids), "frames": res.trajectory.n_frames, "samples": collect.n_samples,
         "pressure_max": collect.p_max, "force_max": collect.f_max, "status": res.status,
         "seconds": res.seconds, "grid_shape": list(scene.shape), "particle_mass": collect.P.m, "dt": collect.P.dt,
+        **provenance(task.generation, task.scene_toml),
     }
     write_frame_shard(Path(out_dir) / task.shard, arrays, attrs={"info": json.dumps(info)})
     return info
-
-
-def read_shard_info(path: Path) -> dict | None:
-    """Info of a finished shard, or None when it is missing or unreadable (to be redone)."""
-    try:
-        with h5py.File(path, "r") as f:
-            info = json.loads(f.attrs["info"])
-            rows = f["inputs"].shape[0] if "inputs" in f else f["features"].shape[0]
-            if rows != info["samples"]:
-                return None
-            return info
-    except (OSError, KeyError, ValueError):
-        return None
 
 
 # ----------------------------------------------------------------------------- orchestration
@@ -323,10 +318,12 @@ def generate(cfg: GenerateConfig, out_dir: str | os.PathLike, workers: int | Non
     """Run all simulations of `cfg` with Dask and write the dataset folder; returns its metadata.
     samples: "cells" or "frames" overrides the config's `samples`."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if samples is not None:
         cfg = cfg.model_copy(update={"samples": samples})
     tasks = plan(cfg, frames)
+    if resume and out.is_dir():  # before anything is written
+        check_resume(out, json.loads(tasks[0].generation), {t.shard: (t.label, t.scene_toml) for t in tasks})
+    out.mkdir(parents=True, exist_ok=True)
     done: dict[int, dict] = {}
     if resume:
         for t in tasks:

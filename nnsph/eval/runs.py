@@ -16,7 +16,7 @@ from nnsph.io.atomic import save_figure, write_json
 from nnsph.pressure.base import PressureModel
 from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.render import render_side_by_side, render_strip_pair
-from nnsph.run import simulate, write_run
+from nnsph.run import simulate
 from nnsph.scene.config import Scene
 from nnsph.sph.params import SPHParams
 
@@ -65,10 +65,10 @@ def evaluate(scene: Scene, pressure_model: PressureModel, out_dir=Path("eval"), 
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ref = simulate(scene, WCSPHPressure(), frames=frames, progress=progress, solver_name="wcsph", threads=threads)
-    files = [write_run(out / "wcsph", scene, ref)]
-    res = simulate(scene, pressure_model, frames=frames, progress=progress, threads=threads)
-    files.append(write_run(out / "neural", scene, res))
+    ref = simulate(scene, WCSPHPressure(), frames=frames, progress=progress, solver_name="wcsph", threads=threads,
+                   out_dir=out / "wcsph")  # frames appended as they come (kept if interrupted)
+    res = simulate(scene, pressure_model, frames=frames, progress=progress, threads=threads, out_dir=out / "neural")
+    files = [ref.path, res.path]
     P = SPHParams.from_scene(scene)
     report = evaluate_pair(ref.trajectory, res.trajectory, P.rho0, P.h, P.m, solid=scene.solid_mask(),
                            cell_size=scene.dx)

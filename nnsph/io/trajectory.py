@@ -13,11 +13,24 @@ Layout (F frames, N particles, positions in length units, lower-left domain corn
 
 Per-particle datasets are chunked one frame per chunk and lzf-compressed, so reading a single
 frame touches one chunk.
+
+Two writers make this layout:
+
+- `write_trajectory` writes a whole trajectory atomically (temporary sibling, then rename);
+- `TrajectoryWriter` appends frames as a run makes them, with the file in HDF5's
+  single-writer/multiple-reader (SWMR) mode, flushed every few frames: attribute `status` is
+  "running" until `close` writes the final one, so a run killed with SIGKILL leaves a readable
+  file holding every flushed frame and status "running". Until `close`, a reader opens the
+  file with ``swmr=True`` (`read_trajectory` does so by itself). Its per-particle datasets
+  are not compressed: on the bundled dam break (300 frames of 795 particles, 15 MB) lzf
+  would cost about 0.15 s, as much as all the rest of the writing, for a file 40 % smaller.
+  Writing as the run goes then takes about 3 % of the run (0.14 s of 5 s, 2-core Xeon, loaded).
 """
 
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +42,7 @@ from nnsph.io.atomic import atomic_path
 
 TRAJECTORY_FILE = "trajectory.h5"
 FLUID, BOUNDARY = 0, 1
+RUNNING = "running"  # status of a run still writing its frames (or killed while it did)
 
 _VECTOR_DATASETS = ("positions", "velocities", "pressure_forces")
 _SCALAR_DATASETS = ("densities", "pressures")
@@ -136,6 +150,12 @@ def _write_extra(f: h5py.File, key: str, value: Any) -> None:
         f.attrs[key] = arr
 
 
+def _particle_dataset(f: h5py.File, name: str, data: np.ndarray, compress: bool = True) -> h5py.Dataset:
+    # Unlimited maxshape allows one-frame chunks even for 0 frames or 0 particles, and appending.
+    return f.create_dataset(name, data=data, chunks=(1, *(max(s, 1) for s in data.shape[1:])),
+                            maxshape=(None,) * data.ndim, **(dict(compression="lzf", shuffle=True) if compress else {}))
+
+
 def write_trajectory(path: str | os.PathLike, traj: Trajectory) -> Path:
     """Write `traj` to `path` (a file, or a run directory meaning DIR/trajectory.h5) atomically.
 
@@ -147,16 +167,7 @@ def write_trajectory(path: str | os.PathLike, traj: Trajectory) -> Path:
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             for name in (*_VECTOR_DATASETS, *_SCALAR_DATASETS):
-                data = getattr(traj, name)
-                # Unlimited maxshape allows one-frame chunks even for 0 frames or 0 particles.
-                f.create_dataset(
-                    name,
-                    data=data,
-                    chunks=(1, *(max(s, 1) for s in data.shape[1:])),
-                    maxshape=(None,) * data.ndim,
-                    compression="lzf",
-                    shuffle=True,
-                )
+                _particle_dataset(f, name, getattr(traj, name))
             f.create_dataset("times", data=traj.times)
             f.create_dataset("kinds", data=traj.kinds)
             f.attrs["scene"] = traj.scene
@@ -166,6 +177,15 @@ def write_trajectory(path: str | os.PathLike, traj: Trajectory) -> Path:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
     return path
+
+
+def open_trajectory_file(path: str | os.PathLike) -> h5py.File:
+    """Open a trajectory file read-only, also one a `TrajectoryWriter` still writes or was killed
+    while writing (HDF5 refuses those to a plain reader: they need SWMR read mode)."""
+    try:
+        return h5py.File(path, "r")
+    except OSError:
+        return h5py.File(path, "r", swmr=True)
 
 
 def _plain(value: Any) -> Any:
@@ -190,7 +210,7 @@ def read_trajectory(path: str | os.PathLike) -> Trajectory:
     if not h5py.is_hdf5(path):
         raise TrajectoryError(f"{path}: not an HDF5 file")
     try:
-        with h5py.File(path, "r") as f:
+        with open_trajectory_file(path) as f:
             arrays = {}
             for name in _CORE_DATASETS:
                 if not isinstance(f.get(name), h5py.Dataset):
@@ -267,3 +287,104 @@ class FrameRecorder:
             nnsph_version=version,
             attrs=dict(attrs or {}),
         )
+
+
+class TrajectoryWriter:
+    """Appends the frames of a running simulation to a trajectory file (module docstring).
+
+    The file is created at once with 0 frames, the static attributes (scene, version, `attrs`)
+    and status "running", then switched to SWMR mode. `append` copies a frame into a block
+    buffer of `flush_every` frames; a full block, or one older than `flush_seconds`, goes to
+    the file in one write per dataset and is flushed to disk. `close(status, attrs)` writes the
+    rest, the final status and attributes and closes; as a context manager, an exception
+    closes the file with status "interrupted" (KeyboardInterrupt) or "failed: <exception>".
+    Nothing is allocated per frame.
+    """
+
+    def __init__(self, path: str | os.PathLike, kinds: np.ndarray, scene: str, version: str,
+                 attrs: dict[str, Any] | None = None, flush_every: int = 10, flush_seconds: float = 2.0):
+        self.path = _resolve(path)
+        self.flush_every, self.flush_seconds = max(int(flush_every), 1), float(flush_seconds)
+        kinds = np.asarray(kinds, dtype=np.int8)
+        n = kinds.shape[0]
+        b = self.flush_every
+        self.block = {name: np.zeros((b, n, 2)) for name in _VECTOR_DATASETS}
+        self.block |= {name: np.zeros((b, n)) for name in _SCALAR_DATASETS}
+        self.block["times"] = np.zeros(b)
+        self.n_frames = 0   # appended
+        self.n_written = 0  # in the file (flushed)
+        self._last_flush = time.monotonic()
+        self.f = h5py.File(self.path, "w", libver="latest")  # SWMR needs the latest file format
+        try:
+            # uncompressed: lzf would triple the cost of writing as the run goes (module docstring)
+            self.sets = {name: _particle_dataset(self.f, name, self.block[name][:0], compress=False)
+                         for name in (*_VECTOR_DATASETS, *_SCALAR_DATASETS)}
+            self.sets["times"] = self.f.create_dataset("times", shape=(0,), dtype=np.float64, chunks=(1024,),
+                                                       maxshape=(None,))
+            self.f.create_dataset("kinds", data=kinds)
+            self.f.attrs["scene"] = scene
+            self.f.attrs["nnsph_version"] = version
+            for key, value in {**(attrs or {}), "status": RUNNING}.items():
+                _write_extra(self.f, key, value)
+            self.f.swmr_mode = True  # from here on no new objects or attributes, only appends
+        except BaseException:
+            self.f.close()
+            self.path.unlink(missing_ok=True)
+            raise
+
+    def append(self, t: float, x: np.ndarray, v: np.ndarray, f_p: np.ndarray, rho: np.ndarray, p: np.ndarray) -> None:
+        """Add the next frame: time t [s], x, v, f_p [N, 2], rho, p [N] in file particle order."""
+        i = self.n_frames - self.n_written
+        blk = self.block
+        blk["times"][i] = t
+        blk["positions"][i] = x
+        blk["velocities"][i] = v
+        blk["pressure_forces"][i] = f_p
+        blk["densities"][i] = rho
+        blk["pressures"][i] = p
+        self.n_frames += 1
+        if i + 1 == self.flush_every or time.monotonic() - self._last_flush > self.flush_seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the buffered frames and put them on disk (a reader, or a file left by SIGKILL,
+        then has them)."""
+        m = self.n_frames - self.n_written
+        if m:
+            k = self.n_written
+            for name, ds in self.sets.items():
+                ds.resize(k + m, axis=0)
+                ds[k : k + m] = self.block[name][:m]
+            self.n_written = self.n_frames
+        self.f.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self, status: str, attrs: dict[str, Any] | None = None) -> Path:
+        """Write the rest, close, then write `status` and the final `attrs` (reopened out of SWMR
+        mode, which forbids attribute writes) and fsync; returns the path."""
+        if self.f is None:
+            return self.path
+        self.flush()
+        self.f.close()
+        self.f = None
+        with h5py.File(self.path, "r+") as f:
+            for key, value in (attrs or {}).items():
+                if key in f.attrs:
+                    del f.attrs[key]
+                if key in f and key not in _CORE_DATASETS:
+                    del f[key]
+                _write_extra(f, key, value)
+            f.attrs["status"] = status
+        with open(self.path, "rb+") as fh:
+            os.fsync(fh.fileno())
+        return self.path
+
+    def __enter__(self) -> "TrajectoryWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self.f is not None:
+            status = (RUNNING if exc is None else "interrupted" if isinstance(exc, KeyboardInterrupt)
+                      else f"failed: {type(exc).__name__}: {exc}")
+            self.close(status)
+        return False

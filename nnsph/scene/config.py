@@ -2,19 +2,25 @@
 
 Coordinates are in grid cells (floats allowed), so the obstacle flag grid describes solids
 exactly (thesis 4.1.3, 4.4.1). Unknown keys, wrong types and out-of-range values are errors
-that name the file, the key path and the allowed range.
+that name the file, the key path and the allowed range. Types are strict where TOML would
+let a mistake through: a boolean or a string is not a number, numbers are finite, and a
+scene `name` (it names run folders) is a plain file name (`NAME_PATTERN`).
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, ValidationError, field_validator, \
+    model_validator
+
+from nnsph.io.text import UnreadableFileError, read_text
 
 
 class SceneError(ValueError):
@@ -25,13 +31,33 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
 
-Vec2 = tuple[float, float]
+def _number(v):
+    """Reject what lax validation would turn into a number: booleans (true -> 1.0) and strings."""
+    if isinstance(v, (bool, str)) or v is None:
+        raise ValueError(f"expected a number, not a {type(v).__name__}")
+    return v
+
+
+# A finite float, never a bool or a string; an int, never a bool, a string or 2.5.
+Number = Annotated[float, BeforeValidator(_number), Field(allow_inf_nan=False)]
+Integer = Annotated[int, BeforeValidator(_number)]
+Vec2 = tuple[Number, Number]
+
+# Scene names become folder names (runs/<name>-<solver>): letters, digits and _ . + - only,
+# not starting with a dot, so no name can climb out of the output root or hide a file.
+NAME_PATTERN = r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,127}"
+
+
+def safe_name(text: str) -> str:
+    """`text` turned into a valid scene name: other characters become '_' (a file stem as default)."""
+    name = re.sub(r"[^A-Za-z0-9_.+-]", "_", text)[:128]
+    return name if re.fullmatch(NAME_PATTERN, name) else ("_" + name)[:128]
 
 
 class Domain(_Strict):
-    cells: tuple[int, int] = Field((64, 64), description="grid resolution nx, ny")
-    cell_size: float = Field(1.0, gt=0, description="edge of a cell in length units")
-    wall: int = Field(1, ge=1, le=8, description="cells of solid wall on every side")
+    cells: tuple[Integer, Integer] = Field((64, 64), description="grid resolution nx, ny")
+    cell_size: Number = Field(1.0, gt=0, le=1e6, description="edge of a cell in length units")
+    wall: Integer = Field(1, ge=1, le=8, description="cells of solid wall on every side")
 
     @field_validator("cells")
     @classmethod
@@ -46,7 +72,7 @@ class FluidBlock(_Strict):
     min: Vec2
     max: Vec2
     velocity: Vec2 = (0.0, 0.0)
-    hydrostatic: bool = Field(False, description="start compressed to hydrostatic equilibrium under gravity -y")
+    hydrostatic: StrictBool = Field(False, description="start compressed to hydrostatic equilibrium under gravity -y")
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -56,8 +82,8 @@ class FluidBlock(_Strict):
 
 
 class Obstacle(_Strict):
-    min: tuple[int, int]
-    max: tuple[int, int]
+    min: tuple[Integer, Integer]
+    max: tuple[Integer, Integer]
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -68,12 +94,19 @@ class Obstacle(_Strict):
 
 class Physics(_Strict):
     gravity: Vec2 = (0.0, -9.81)
-    rest_density: float = Field(1000.0, gt=0, le=1e6)
-    gamma: float = Field(7.0, ge=1.0, le=10.0, description="Tait exponent")
-    sound_speed: float | Literal["auto"] = "auto"
-    viscosity: float = Field(0.08, ge=0.0, le=10.0, description="artificial viscosity alpha")
+    rest_density: Number = Field(1000.0, gt=0, le=1e6)
+    gamma: Number = Field(7.0, ge=1.0, le=10.0, description="Tait exponent")
+    sound_speed: Number | Literal["auto"] = "auto"
+    viscosity: Number = Field(0.08, ge=0.0, le=10.0, description="artificial viscosity alpha")
     kernel: Literal["cubic_spline"] = "cubic_spline"
     boundary: Literal["no_slip", "free_slip"] = Field("no_slip", description="viscosity against wall particles or not")
+
+    @field_validator("gravity")
+    @classmethod
+    def _g(cls, v):
+        if any(abs(g) > 1e4 for g in v):
+            raise ValueError(f"each component must be in [-1e4, 1e4], got {list(v)}")
+        return v
 
     @field_validator("sound_speed")
     @classmethod
@@ -84,10 +117,10 @@ class Physics(_Strict):
 
 
 class Time(_Strict):
-    dt: float | Literal["auto"] = 0.001
-    frames: int = Field(300, ge=1, le=100_000)
-    fps: float = Field(30.0, gt=0, le=10_000)
-    cfl: float = Field(0.4, gt=0, le=1.0, description="Courant number for dt = auto and the blow-up check")
+    dt: Number | Literal["auto"] = 0.001
+    frames: Integer = Field(300, ge=1, le=100_000)
+    fps: Number = Field(30.0, gt=0, le=10_000)
+    cfl: Number = Field(0.4, gt=0, le=1.0, description="Courant number for dt = auto and the blow-up check")
 
     @field_validator("dt")
     @classmethod
@@ -100,7 +133,8 @@ class Time(_Strict):
 class Scene(_Strict):
     """A validated scene. All coordinates in cells; see `cell_size` for length units."""
 
-    name: str = ""
+    name: str = Field("", pattern=f"^(|{NAME_PATTERN})$",
+                      description="letters, digits, _ . + - (at most 128, not starting with a dot)")
     domain: Domain = Domain()
     fluid: tuple[FluidBlock, ...] = Field(..., min_length=1)
     obstacle: tuple[Obstacle, ...] = ()
@@ -163,29 +197,51 @@ class Scene(_Strict):
 # ---------------------------------------------------------------- validation & loading
 
 
+# pydantic names the members of a union in the error location ("literal['auto']",
+# "function-after[...]"); they are not keys of the file
+_UNION_TAG = re.compile(r"^(literal\[|function-(after|before|wrap|plain)\[|(float|int|str|bool)$)")
+
+
 def _fmt_loc(loc) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        else:
+        elif not _UNION_TAG.match(str(part)):
             out += ("." if out else "") + str(part)
     return out
 
 
-def _format_validation(err: ValidationError, source: str) -> str:
-    lines = [f"{source}: invalid scene"]
+def _message(e: dict) -> str:
+    msg = e["msg"].removeprefix("Value error, ")
+    if e["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif e["type"] == "string_pattern_mismatch":
+        msg = "must be letters, digits and _ . + - only (at most 128, not starting with a dot)"
+    ctx = e.get("ctx") or {}
+    bounds = {k: ctx[k] for k in ("gt", "ge", "lt", "le") if k in ctx}
+    if bounds:
+        sym = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+        msg += " (allowed: " + ", ".join(f"{sym[k]} {v}" for k, v in bounds.items()) + ")"
+    return msg
+
+
+def _short(text: str, limit: int = 200) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def format_validation(err: ValidationError, source: str, what: str = "scene") -> str:
+    """The errors of `err` as ``SOURCE: invalid WHAT`` and one line per key path, with the allowed
+    range; the failures of a union's members are joined with 'or'."""
+    by_loc: dict[str, tuple[list[str], object]] = {}
     for e in err.errors():
-        loc = _fmt_loc(e["loc"])
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        ctx = e.get("ctx") or {}
-        bounds = {k: ctx[k] for k in ("gt", "ge", "lt", "le") if k in ctx}
-        if bounds:
-            sym = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
-            msg += " (allowed: " + ", ".join(f"{sym[k]} {v}" for k, v in bounds.items()) + ")"
-        lines.append(f"  {loc or '<root>'}: {msg}; got {e.get('input')!r}")
+        loc = _fmt_loc(e["loc"]) or "<root>"
+        msgs, _ = by_loc.setdefault(loc, ([], e.get("input")))
+        msg = _message(e)
+        if msg not in msgs:
+            msgs.append(msg)
+    lines = [f"{source}: invalid {what}"]
+    lines += [f"  {loc}: {' or '.join(msgs)}; got {_short(repr(value))}" for loc, (msgs, value) in by_loc.items()]
     return "\n".join(lines)
 
 
@@ -221,12 +277,15 @@ def fluid_block_points(b: FluidBlock) -> np.ndarray:
 
 
 def scene_from_dict(data: dict, source: str = "<scene>", default_name: str = "scene") -> Scene:
+    """Validate a scene dict; `default_name` (made safe) names a scene without a `name`."""
+    if not isinstance(data, dict):
+        raise SceneError(f"{source}: a scene is a TOML table, got {type(data).__name__}")
     try:
         scene = Scene.model_validate(data)
     except ValidationError as err:
-        raise SceneError(_format_validation(err, source)) from None
+        raise SceneError(format_validation(err, source)) from None
     if not scene.name:
-        scene = scene.model_copy(update={"name": default_name})
+        scene = scene.model_copy(update={"name": safe_name(default_name)})
     _check_geometry(scene, source)
     return scene
 
@@ -235,11 +294,14 @@ def _parse_override(item: str) -> tuple[list[str], object]:
     if "=" not in item:
         raise SceneError(f"--set {item!r}: expected KEY=VALUE, e.g. physics.viscosity=0.1")
     key, raw = item.split("=", 1)
+    path = [k.strip() for k in key.split(".")]
+    if not all(path):
+        raise SceneError(f"--set {item!r}: {key.strip()!r} is not a dotted key path such as physics.viscosity")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
-        value = raw  # bare strings such as dt=auto
-    return key.strip().split("."), value
+        value = raw.strip()  # bare strings such as dt=auto
+    return path, value
 
 
 def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
@@ -253,7 +315,8 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
         for k in path[:-1]:
             node = node.setdefault(k, {})
             if not isinstance(node, dict):
-                raise SceneError(f"--set {item!r}: {k} is not a table")
+                raise SceneError(f"--set {item!r}: {k} is not a table (arrays of tables such as fluid "
+                                 "cannot be set with --set)")
         node[path[-1]] = value
     return data
 
@@ -269,6 +332,8 @@ def resolve_scene_path(name_or_path: str | Path) -> Path:
     if p.suffix == ".toml" or p.exists():
         if not p.exists():
             raise SceneError(f"{p}: no such scene file")
+        if p.is_dir():
+            raise SceneError(f"{p}: is a folder, expected a scene file (TOML)")
         return p
     scenes = bundled_scenes()
     if str(name_or_path) in scenes:
@@ -281,16 +346,34 @@ def load_scene(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] 
     """Load a bundled scene by name or a TOML file, apply overrides, validate."""
     path = resolve_scene_path(name_or_path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_text(path, "scene file (TOML)"))
+    except UnreadableFileError as err:
+        raise SceneError(str(err)) from None
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"{path}: not valid TOML: {err}") from None
     data = apply_overrides(data, overrides)
     return scene_from_dict(data, source=str(path), default_name=path.stem)
 
 
+_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def toml_string(text: str) -> str:
+    """`text` as a TOML basic string: quotes, backslashes and control characters escaped."""
+    out = []
+    for ch in text:
+        if ch in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
 def _toml_value(v) -> str:
     if isinstance(v, str):
-        return f'"{v}"'
+        return toml_string(v)
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (list, tuple)):
@@ -301,7 +384,7 @@ def _toml_value(v) -> str:
 def scene_to_toml(scene: Scene) -> str:
     """The resolved scene as TOML text (round-trips through `scene_from_dict`)."""
     d = scene.model_dump(mode="python")
-    out = [f'name = "{d["name"]}"', ""]
+    out = [f"name = {toml_string(d['name'])}", ""]
     for table in ("domain",):
         out.append(f"[{table}]")
         out += [f"{k} = {_toml_value(v)}" for k, v in d[table].items()]
