@@ -35,6 +35,8 @@ FLUSH_EVERY = 10  # frames between flushes of an incremental trajectory file
 
 @dataclass(frozen=True)
 class RunResult:
+    """A finished, failed or interrupted run: its frames and how it ended (`ok` is status "ok")."""
+
     trajectory: Trajectory
     status: str              # "ok", "interrupted", or the diagnostic that stopped the run
     steps: int
@@ -166,8 +168,10 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         write_text(out / "scene.toml", scene_text)
-        factory = lambda kinds: TrajectoryWriter(out / TRAJECTORY_FILE, kinds, scene_text,  # noqa: E731
-                                                 nnsph.__version__, attrs, flush_every=FLUSH_EVERY)
+
+        def factory(kinds):
+            return TrajectoryWriter(out / TRAJECTORY_FILE, kinds, scene_text, nnsph.__version__, attrs,
+                                    flush_every=FLUSH_EVERY)
     sink = _FrameSink(sim, n_frames, factory)
     status = OK
     t0 = time.perf_counter()

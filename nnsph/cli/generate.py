@@ -33,6 +33,7 @@ def register(app: typer.Typer) -> None:
         from nnsph.data.dataset import DatasetError
         from nnsph.data.generate import GenerateConfigError, bundled_configs, generate, load_config, plan
         from nnsph.data.resume import ResumeError
+        from nnsph.scene.config import SceneError
 
         if list_:
             t = Table("config", "simulations", "variations", "pressure", "file")
@@ -52,7 +53,7 @@ def register(app: typer.Typer) -> None:
             cfg, path = load_config(config)
             meta = generate(cfg, out, workers=workers, scheduler=scheduler, resume=resume, frames=frames,
                             samples=samples)
-        except (GenerateConfigError, DatasetError, ResumeError) as err:
+        except (GenerateConfigError, DatasetError, ResumeError, SceneError) as err:
             fail(str(err))
         c = meta["counts"]
         kind = "whole-frame samples" if meta.get("layout") == "frames" else "samples after dropping all-zero cells"

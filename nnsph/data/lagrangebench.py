@@ -53,7 +53,7 @@ import numpy as np
 
 import nnsph
 from nnsph.io.atomic import atomic_path, write_text
-from nnsph.io.trajectory import BOUNDARY, FLUID, TRAJECTORY_FILE, TrajectoryError, read_trajectory
+from nnsph.io.trajectory import BOUNDARY, FLUID, TRAJECTORY_FILE, TrajectoryError, open_trajectory_file, read_trajectory
 
 SPLITS = ("train", "valid", "test")
 METADATA_FILE = "metadata.json"
@@ -84,7 +84,7 @@ def _peek(path: Path) -> dict[str, Any]:
     Any problem is re-diagnosed by `read_trajectory`, so the error message is the canonical one.
     """
     try:
-        with h5py.File(path, "r") as f:
+        with open_trajectory_file(path) as f:  # also a run still writing, or killed while it did
             n_frames, n_particles = (int(s) for s in f["positions"].shape[:2])
             times = np.asarray(f["times"][()], dtype=np.float64)
             kinds = np.asarray(f["kinds"][()])

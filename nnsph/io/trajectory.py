@@ -11,20 +11,25 @@ Layout (F frames, N particles, positions in length units, lower-left domain corn
   more dimensions become root datasets of the same name (e.g. `obstacles` (K, 4) as
   [xmin, ymin, xmax, ymax] in cells).
 
-Per-particle datasets are chunked one frame per chunk and lzf-compressed, so reading a single
-frame touches one chunk.
+Per-particle datasets are chunked one frame per chunk, so reading a single frame touches one
+chunk. Attribute `status`: "ok" for a finished run, "running" while a run writes (or after it
+was killed), "interrupted" after SIGINT/SIGTERM, anything else the diagnostic that stopped it.
 
 Two writers make this layout:
 
-- `write_trajectory` writes a whole trajectory atomically (temporary sibling, then rename);
+- `write_trajectory` writes a whole trajectory atomically (temporary sibling, then rename),
+  lzf-compressed;
 - `TrajectoryWriter` appends frames as a run makes them, with the file in HDF5's
   single-writer/multiple-reader (SWMR) mode, flushed every few frames: attribute `status` is
   "running" until `close` writes the final one, so a run killed with SIGKILL leaves a readable
-  file holding every flushed frame and status "running". Until `close`, a reader opens the
+  file holding every flushed frame and status "running", and a file with any other status is
+  complete: the status is written after the last frame is on disk. Until `close`, a reader opens the
   file with ``swmr=True`` (`read_trajectory` does so by itself). Its per-particle datasets
   are not compressed: on the bundled dam break (300 frames of 795 particles, 15 MB) lzf
   would cost about 0.15 s, as much as all the rest of the writing, for a file 40 % smaller.
-  Writing as the run goes then takes about 3 % of the run (0.14 s of 5 s, 2-core Xeon, loaded).
+  Writing as the run goes then takes about 3 % of the run: 3.0-4.1 %, median 3.3 % of 3.4-5.5 s
+  in five runs on a shared 2-core Intel Xeon (experiments/trajectory_write_cost.py), and the run
+  with its file is no slower than one that writes its trajectory atomically at the end.
 """
 
 from __future__ import annotations
