@@ -25,11 +25,8 @@ Two writers make this layout:
   file holding every flushed frame and status "running", and a file with any other status is
   complete: the status is written after the last frame is on disk. Until `close`, a reader opens the
   file with ``swmr=True`` (`read_trajectory` does so by itself). Its per-particle datasets
-  are not compressed: on the bundled dam break (300 frames of 795 particles, 15 MB) lzf
-  would cost about 0.15 s, as much as all the rest of the writing, for a file 40 % smaller.
-  Writing as the run goes then takes about 3 % of the run: 3.0-4.1 %, median 3.3 % of 3.4-5.5 s
-  in five runs on a shared 2-core Intel Xeon (experiments/trajectory_write_cost.py), and the run
-  with its file is no slower than one that writes its trajectory atomically at the end.
+  are not compressed: lzf would cost as much as all the rest of the writing, for a file about
+  40 % smaller (the cost of writing as the run goes is measured in docs/benchmarks.md).
 """
 
 from __future__ import annotations
