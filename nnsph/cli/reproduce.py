@@ -19,9 +19,8 @@ def register(app: typer.Typer) -> None:
         workers: Optional[int] = typer.Option(None, "--workers", min=0, help="Dask workers for data generation"),
     ) -> None:
         """Datasets, trainings and evaluations of thesis chapter 5; writes OUT/report.md."""
-        from nnsph.reproduce import SCALES, reproduce
-
         from nnsph.data.resume import ResumeError
+        from nnsph.reproduce import SCALES, reproduce
 
         if scale not in SCALES:
             fail(f"--scale must be one of {', '.join(SCALES)}, got {scale!r}")
