@@ -194,6 +194,12 @@ def render_strip_pair(traj_a: Trajectory, traj_b: Trajectory, path_png, every: i
     return _strip([(traj_a, labels[0]), (traj_b, labels[1])], path_png, every, max_panels, cmap, title)
 
 
+def render_strip_rows(rows: Sequence[tuple[Trajectory, str | None]], path_png, every: int = 40,
+                      max_panels: int = 8, cmap: str = "viridis", title: str | None = None) -> Path:
+    """PNG with one row per (run, label), the same frames in every row, on the first run's colour scale."""
+    return _strip(list(rows), path_png, every, max_panels, cmap, title)
+
+
 # ---------------------------------------------------------------- videos
 
 

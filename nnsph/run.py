@@ -140,7 +140,8 @@ def _static_attrs(scene: Scene, sim: Simulation, solver: str) -> dict:
 def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: int | None = None,
              progress: bool = True, timers: Timers | None = None, solver_name: str | None = None,
              on_frame: Callable[[int, Simulation], None] | None = None, threads: int | None = None,
-             params: SPHParams | None = None, out_dir: str | os.PathLike | None = None) -> RunResult:
+             params: SPHParams | None = None, out_dir: str | os.PathLike | None = None,
+             initial: tuple[np.ndarray, np.ndarray] | None = None) -> RunResult:
     """Run `scene` for `frames` frames (default: the scene's), recording frame k at t = k / fps.
 
     Each recorded frame holds the state and the pressure force computed from it (the force
@@ -148,14 +149,14 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
     (NaN or inf in the state or the forces, CFL, escape) stops the run and the result keeps
     every frame recorded before it; no frame with a non-finite force is recorded. `threads`:
     Numba threads for this run (default: 1 below 3000 fluid particles, where thread start-up
-    costs more than it saves, else all).
+    costs more than it saves, else all). `initial`: fluid (x0, v0) instead of the scene's seeding.
 
     out_dir: write DIR/scene.toml, then append the frames to DIR/trajectory.h5 as they come,
     status "running" until the end, then the final status. In the main thread, SIGINT or SIGTERM
     then finish the current frame, close the file with status "interrupted" and raise
     `RunInterrupted`.
     """
-    sim = make_simulation(scene, pressure_model, timers=timers, params=params)
+    sim = make_simulation(scene, pressure_model, *(initial or (None, None)), timers=timers, params=params)
     set_threads(threads, sim.n_fluid)
     n_frames = frames or scene.time.frames
     frame_dt = 1.0 / scene.time.fps

@@ -180,14 +180,21 @@ def test_figure_6_1_isolated_square_thesis_numbers_and_bspline_residual():
     assert got["shifted", "bspline2"] == pytest.approx(0.75**2, rel=1e-13)
 
 
-def test_nan_and_far_positions_do_not_crash():
+def test_nan_and_far_positions_are_dropped():
+    """A NaN or far-away particle adds nothing to the grid and reads 0; the finite particle's
+    splat is untouched (the same grid as alone, summing to its weight)."""
     shape = (6, 6)
     x = np.array([[np.nan, 1.0], [1e9, -1e9], [2.0, 2.0]])
     g = np.zeros(shape)
     splat_bspline(x, np.ones(3), 1.0, g, make_scratch(shape), 2)
-    assert np.isfinite(g[np.isfinite(g)]).all()
+    alone = np.zeros(shape)
+    splat_bspline(x[2:], np.ones(1), 1.0, alone, make_scratch(shape), 2)
+    assert np.isfinite(g).all()
+    np.testing.assert_array_equal(g, alone)
+    assert g.sum() == pytest.approx(1.0, abs=1e-12)
     out = np.empty(3)
     interp_bspline(np.ones(shape), 1.0, x, out, 2)
+    np.testing.assert_array_equal(out[:2], 0.0)
     assert out[2] == pytest.approx(1.0)
 
 

@@ -11,10 +11,12 @@ from nnsph.cli.main import app
 from nnsph.io.trajectory import read_trajectory
 from nnsph.eval.bench import NEURAL_OPS, WCSPH_OPS, bench, run_steps
 from nnsph.eval.runs import evaluate
+from nnsph.pressure.base import PressureModel
 from nnsph.pressure.factory import pressure_model
 from nnsph.scene.config import scene_from_dict, scene_to_toml
 
 runner = CliRunner()
+ORACLE_MSE20_BAR = 1e-9  # cells^2 over the tiny dam's first 3 frames
 RUN_KEYS = {"n_frames", "status", "density_error_mean", "density_error_max", "rest_speed", "ejected_fraction",
             "impact_frame", "in_solids", "escaped"}
 SERIES_KEYS = {"times", "density_error_mean", "density_error_max", "kinetic_energy", "front_position", "in_solids",
@@ -63,8 +65,9 @@ def test_evaluate_cli_with_the_oracle(scene_file, tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["run"]["solver"] == "oracle" and "mse20" in r.output
     assert not (tmp_path / "side_by_side.mp4").exists()
-    # the oracle's only error is the grid round trip: close to WCSPH over a few frames
-    assert m["mse20"] < 1e-4
+    # the oracle's only error is the grid round trip: over 3 frames its mse20 is 2.9e-11 cells^2
+    # (measured), a zero-force model's 1.1e-5 (test below)
+    assert m["mse20"] < ORACLE_MSE20_BAR
 
 
 def test_evaluate_takes_a_pressure_model_object(tmp_path):
@@ -73,11 +76,57 @@ def test_evaluate_takes_a_pressure_model_object(tmp_path):
 
     sc = tiny_scene()
     m = evaluate(sc, OraclePressure(sc), tmp_path / "o", frames=3, progress=False, video=False)
-    assert m["run"]["solver"] == "oracle" and m["mse20"] < 1e-4
+    assert m["run"]["solver"] == "oracle" and m["mse20"] < ORACLE_MSE20_BAR
     wc = WCSPHPressure()
     wc.model = type("M", (), {"path": "wcsph"})  # what the report names as the model
     m = evaluate(sc, wc, tmp_path / "w", frames=3, progress=False, video=False)
     assert m["mse20"] == 0.0 and m["front_deviation"] == 0.0  # the same solver twice: identical runs
+
+
+class ZeroForce(PressureModel):
+    """No pressure at all: the fluid falls through itself onto the floor."""
+
+    name = "zero"
+
+    def __call__(self, x, v, P, out, nbrs=None, timers=None):
+        out.rho.fill(P.rho0)
+        out.p.fill(0.0)
+        out.f.fill(0.0)
+
+
+def test_a_zero_force_model_fails_the_oracle_bar_and_the_quality_bars(tmp_path):
+    sc = tiny_scene()
+    m = evaluate(sc, ZeroForce(), tmp_path / "z3", frames=3, progress=False, video=False)
+    assert m["mse20"] > 1e3 * ORACLE_MSE20_BAR  # measured 1.1e-5
+    m = evaluate(sc, ZeroForce(), tmp_path / "z21", frames=21, progress=False, video=False)
+    assert m["model"]["status"] == "ok"  # it runs; the bars catch it
+    failed = {name for name, bar in m["bars"].items() if bar["pass"] is False}
+    assert {"volume_error_mean", "clamped_fraction"} <= failed
+    # measured: 0.018 clamps per particle-step (WCSPH 0), compression 0.056 (WCSPH 6.1e-4)
+    assert m["model"]["clamped_fraction"] > 0.01 and m["reference"]["clamped_fraction"] == 0.0
+    assert m["model"]["volume_error_mean"] > 50 * m["reference"]["volume_error_mean"]
+
+
+def test_a_nan_weight_model_fails_evaluate(model_dir, scene_file, tmp_path):
+    """NaN weights give NaN forces: the run is failed, never rated, and evaluate exits 1."""
+    import torch
+
+    nan_dir = tmp_path / "nan_model"
+    nan_dir.mkdir()
+    payload = torch.load(model_dir / "model.pt", weights_only=False)
+    first = next(iter(payload["state_dict"]))
+    payload["state_dict"][first][0, 0] = float("nan")
+    torch.save(payload, nan_dir / "model.pt")
+    out = tmp_path / "eval"
+    r = runner.invoke(app, ["evaluate", str(scene_file), "--model", str(nan_dir), "--out", str(out),
+                            "--frames", "5", "--quiet", "--no-video"])
+    assert r.exit_code == 1, r.output
+    assert "failed run, not rated" in r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["model"]["status"] != "ok" and m["reference"]["status"] == "ok"
+    assert m["model"]["density_error_mean"] is None and m["mse20"] is None and m["late_profile_x"] is None
+    assert m["bars"]["status"]["pass"] is False
+    assert all(b["pass"] is False for name, b in m["bars"].items() if name != "status")
 
 
 def test_bench_table_and_json(model_dir, tmp_path):

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from nnsph.eval import (
+    PAIR_METRICS,
+    RUN_METRICS,
     chamfer,
     chamfer_distance,
     density_error,
@@ -250,7 +252,7 @@ def test_evaluate_pair_report(tmp_path):
     ref = traj_of(np.repeat(pts[None], 24, 0), kinds=kinds, attrs=attrs)
     moved = ref.positions.copy()
     moved[1:, kinds == 0] += [0.1, 0.0]
-    model = traj_of(moved[:22], kinds=kinds, attrs={**attrs, "status": "blow-up at step 9"})
+    model = traj_of(moved[:22], kinds=kinds, attrs=attrs)
     out = tmp_path / "metrics.json"
     report = evaluate_pair(ref, model, RHO0, H, RHO0 / lattice_sum(1.0), out_json=out)
     assert json.loads(out.read_text()) == report
@@ -258,11 +260,21 @@ def test_evaluate_pair_report(tmp_path):
     assert report["n_frames_compared"] == 22
     assert report["mse20"] == pytest.approx(0.005)
     assert report["chamfer_mean"] == pytest.approx(0.1 * 21 / 22)
+    assert report["com_distance"] == pytest.approx(0.1 * 21 / 22)
     assert report["reference"]["density_error_max"] < 1e-12
-    assert report["model"]["status"] == "blow-up at step 9"
+    assert report["model"]["status"] == "ok"
     assert report["reference"]["in_solids"] == 0 and report["reference"]["escaped"] == 0
     assert len(report["series"]["model"]["kinetic_energy"]) == 22
     assert len(report["series"]["reference"]["front_position"]) == 24
+
+    # a stopped run is never rated: no model scalars, no pair metrics, but its frames are plotted
+    stopped = traj_of(moved[:22], kinds=kinds, attrs={**attrs, "status": "CFL check failed at step 9"})
+    report = evaluate_pair(ref, stopped, RHO0, H, RHO0 / lattice_sum(1.0))
+    assert report["model"]["status"] == "CFL check failed at step 9"
+    assert all(report["model"][k] is None for k in RUN_METRICS)
+    assert all(report[k] is None for k in PAIR_METRICS)
+    assert report["reference"]["density_error_max"] < 1e-12
+    assert len(report["series"]["model"]["kinetic_energy"]) == 22
 
 
 def test_runs_with_different_fluid_counts_are_rejected():

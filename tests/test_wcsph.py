@@ -82,17 +82,53 @@ def test_mass_and_count_conserved_and_no_particle_in_solids():
     assert np.isfinite(tr.positions).all()
 
 
-def test_resting_pool_stays_still():
-    scene = load_scene("resting_fluid")
-    res = simulate(scene, frames=10, progress=False)   # 0.3 s
-    tr = res.trajectory
+@pytest.fixture(scope="module")
+def resting_pool():
+    """The thesis resting pool (1240 particles, 20 cells deep) for 10 s, as validation/hydrostatic.py."""
+    scene = load_scene("resting_fluid", ["time.frames=301"])
+    res = simulate(scene, progress=False, threads=1)
+    assert res.ok, res.status
+    return scene, res.trajectory
+
+
+def test_resting_pool_stays_still(resting_pool):
+    scene, tr = resting_pool
     fl = tr.kinds == 0
-    disp = np.linalg.norm(tr.positions[-1, fl] - tr.positions[0, fl], axis=-1)
+    x = tr.positions[:, fl]
     speed = np.linalg.norm(tr.velocities[:, fl], axis=-1).mean(axis=1)
-    assert disp.max() < 0.1          # cells
-    assert speed.max() < 0.15        # cells / s, against ~14 cells/s free-fall speeds in the dam break
+    # measured: at most 0.21 cells/s in any frame, 0.104 over the second half, against ~14 cells/s
+    # free-fall speeds in the dam break
+    assert speed.max() < 0.3
+    assert speed[len(speed) // 2:].mean() < 0.15
+    # the pool neither sinks nor sloshes: centre of mass within 0.03 cells (measured), surface level
+    com = x.mean(axis=1)
+    assert np.abs(com - com[0]).max() < 0.1
+    cols = np.floor(x[-1, :, 0]).astype(int)
+    tops = np.array([x[-1, cols == c, 1].max() for c in np.unique(cols)])
+    assert tops.max() - tops.min() < 1.0  # cells (measured 0.29)
+    assert np.linalg.norm(x[-1] - x[0], axis=-1).mean() < 0.6  # slow drift only (measured 0.5)
     rho = tr.densities[-1, fl] / 1000.0
     assert abs(rho.mean() - 1.0) < 0.01
+
+
+def test_resting_pool_has_the_hydrostatic_pressure_profile(resting_pool):
+    """Pressure against depth, averaged over the last 3 s (sound waves), is rho0 g d: within 6%
+    at every depth below 3 cells and 3% on average (measured 4.4% and 1.8%)."""
+    scene, tr = resting_pool
+    fl = tr.kinds == 0
+    sel = tr.times >= tr.times[-1] - 3.0
+    top = scene.fluid_height() + scene.domain.wall * scene.dx  # free surface at rest
+    depth = (top - tr.positions[sel][:, fl, 1]).ravel()
+    p = tr.pressures[sel][:, fl].ravel()
+    rows = np.floor(depth).astype(int)
+    deep = rows >= 3
+    n = np.bincount(rows[deep])
+    ok = n > 0
+    p_mean = np.bincount(rows[deep], weights=p[deep])[ok] / n[ok]
+    d_mean = np.bincount(rows[deep], weights=depth[deep])[ok] / n[ok]
+    rel = np.abs(p_mean / (1000.0 * 9.81 * d_mean) - 1.0)
+    assert len(rel) >= 15  # every row from depth 3 to the floor
+    assert rel.max() < 0.06 and rel.mean() < 0.03
 
 
 def test_order_of_particles_does_not_matter():

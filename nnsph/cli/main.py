@@ -195,9 +195,9 @@ def demo_cmd(
 
 def _register_commands() -> None:
     """The sub-command modules of the pipeline stages add their commands to `app`."""
-    from nnsph.cli import data, generate, neural, reproduce, train
+    from nnsph.cli import compare, data, generate, neural, reproduce, train
 
-    for module in (generate, data, train, neural, reproduce):
+    for module in (generate, data, train, neural, reproduce, compare):
         module.register(app)
 
 

@@ -35,18 +35,76 @@ def _fmt(v) -> str:
     return str(v)
 
 
+RUN_ROWS = ("n_frames", "density_error_mean", "density_error_max", "volume_error_mean", "rest_speed", "late_speed",
+            "ejected_fraction", "impact_frame", "in_solids", "escaped", "clamped_fraction", "nn_distance_q05")
+PAIR_ROWS = ("mse20", "chamfer_mean", "front_deviation", "front_error_mean", "mass_profile_x", "mass_profile_y",
+             "late_profile_x", "late_profile_y", "com_distance", "energy_mse", "sinkhorn")
+
+
+def _spread(s: dict) -> str:
+    """median [min, max] of an ensemble statistic."""
+    if s["median"] is None:
+        return "-"
+    return f"{_fmt(s['median'])} [{_fmt(s['min'])}, {_fmt(s['max'])}]"
+
+
+def print_evaluation(console: Console, report: dict) -> None:
+    """The run table (ensemble medians with their range when K > 1), pair metrics, bars, failures."""
+    from nnsph.eval.bars import bar_cell, passes_all
+
+    run, ens = report["run"], report["ensemble"]
+    K = ens["members"]
+    title = (f"{run['scene']}: WCSPH vs {run['solver']} ({run['n_fluid']} fluid particles"
+             + (f"; median [min, max] over {K} members)" if K > 1 else ")"))
+    t = Table("metric", "WCSPH", run["solver"], title=title)
+    for key in RUN_ROWS:
+        if K > 1 and key in ens["reference"]:
+            t.add_row(key, _spread(ens["reference"][key]), _spread(ens["model"][key]))
+        else:
+            t.add_row(key, _fmt(report["reference"][key]), _fmt(report["model"][key]))
+    t.add_row("steps/s", _fmt(run["reference"]["steps_per_s"]), _fmt(run["model_run"]["steps_per_s"]))
+    console.print(t)
+    p = Table("pair metric", f"{run['solver']} vs WCSPH", "noise floor (WCSPH vs WCSPH)",
+              title=f"pair metrics over {report['n_frames_compared']} frames"
+                    + (f", median [min, max] over {K} pairs; floor: median of {ens['noise_floor_pairs']} pairs"
+                       if K > 1 else " (one member: no noise floor)"))
+    for key in PAIR_ROWS:
+        value = _spread(ens["pair"][key]) if K > 1 else _fmt(report[key])
+        p.add_row(key, value, _fmt(ens["noise_floor"][key]))
+    console.print(p)
+    b = Table("bar", "verdict (value vs limit)", title="quality bars (docs/quality_bars.md)")
+    for name, bar in report["bars"].items():
+        b.add_row(name, bar_cell(bar))
+    console.print(b)
+    verdict = {True: "[green]passes every bar[/green]", False: "[red]fails a bar[/red]",
+               None: "[yellow]no bar failed, some undecided (run --ensemble 2 or more for the noise floor)[/yellow]"}
+    console.print(f"{run['solver']}: {verdict[passes_all(report['bars'])]}", highlight=False)
+    for note in run["notes"]:
+        console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
+
+
 def evaluate_command(
     scene: Annotated[str, typer.Argument(help="Bundled scene name or scene TOML.")],
     model: Annotated[Optional[str], typer.Option("--model", help=MODEL_HELP)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default eval/<scene>).")] = None,
     frames: Annotated[Optional[int], typer.Option("--frames", min=2, help="Override the number of frames.")] = None,
+    ensemble: Annotated[int, typer.Option("--ensemble", min=1, help="Members K: K WCSPH and K model runs from "
+                                          "nudged initial states (median, spread, WCSPH's noise floor).")] = 1,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the members' nudges.")] = 0,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=0, help="Processes for an ensemble's runs "
+                                                   "(default: one per core; 0: in this process).")] = None,
     set_: Annotated[list[str], typer.Option("--set", help="Override a scene key, e.g. physics.viscosity=0.1.")] = [],
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="Numba threads (default: auto).")] = None,
     video: Annotated[bool, typer.Option(help="Write the side-by-side video.")] = True,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
 ) -> None:
-    """Run WCSPH and the neural model from the same state; write metrics.json, plots, video, strips."""
-    from nnsph.eval.runs import evaluate
+    """Run WCSPH and the neural model from the same states; write metrics.json, plots, video, strips.
+
+    Exits 1 when a run failed (stopped, or a non-finite value in a stored field); such a run
+    is never rated.
+    """
+    from nnsph.eval.ensemble import Nudge
+    from nnsph.eval.runs import evaluate, failed_runs
     from nnsph.models.modelfile import ModelFileError, ModelSpecError
     from nnsph.pressure.factory import pressure_model
 
@@ -60,25 +118,17 @@ def evaluate_command(
     except (ModelFileError, ModelSpecError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(2) from None
-    report = evaluate(sc, built, out, frames=frames, threads=threads, progress=not quiet, video=video)
+    report = evaluate(sc, built, out, frames=frames, threads=threads, progress=not quiet, video=video,
+                      ensemble=ensemble, nudge=Nudge(seed=seed), workers=workers)
+    print_evaluation(console, report)
     run = report["run"]
-    t = Table("metric", "WCSPH", run["solver"], title=f"{sc.name}: WCSPH vs {run['solver']} ({run['n_fluid']} fluid particles)")
-    ref, mod = report["reference"], report["model"]
-    for key in ("n_frames", "density_error_mean", "density_error_max", "volume_error_mean", "rest_speed",
-                "ejected_fraction", "impact_frame", "in_solids", "escaped"):
-        t.add_row(key, _fmt(ref[key]), _fmt(mod[key]))
-    t.add_row("steps/s", _fmt(run["reference"]["steps_per_s"]), _fmt(run["model_run"]["steps_per_s"]))
-    console.print(t)
-    console.print(f"mse20 {_fmt(report['mse20'])}   chamfer_mean {_fmt(report['chamfer_mean'])}   "
-                  f"front_deviation {_fmt(report['front_deviation'])}   over {report['n_frames_compared']} frames",
-                  highlight=False)
-    for label, r in (("WCSPH", run["reference"]), (run["solver"], run["model_run"])):
-        if r["status"] != "ok":
-            console.print(f"[yellow]{label} stopped:[/yellow] {r['status']}", highlight=False)
-    for note in run["notes"]:
-        console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
     console.print(f"wrote {out}/: " + ", ".join(Path(p).relative_to(out).as_posix() for p in run["files"]),
                   highlight=False)
+    failed = failed_runs(report)
+    for line in failed:
+        console.print(f"[red]failed run, not rated:[/red] {line}", highlight=False)
+    if failed:
+        raise typer.Exit(1)
 
 
 def print_bench(console: Console, r: dict) -> None:

@@ -1,41 +1,9 @@
-"""Evaluation of runs: metrics of one run and of a model run against its WCSPH reference."""
+"""Evaluation of runs: metrics of one run, of a run against WCSPH, ensembles and quality bars.
 
-from nnsph.eval.metrics import (
-    chamfer,
-    chamfer_distance,
-    density_error,
-    ejected_fraction,
-    escaped,
-    evaluate_pair,
-    flow_direction,
-    front_deviation,
-    front_position,
-    impact_frame,
-    in_solids,
-    kinetic_energy,
-    mse20,
-    position_mse,
-    rest_speed,
-    sph_density,
-    volume_error,
-)
+`metrics` re-exports the metric functions of `single`, `pair`, `profiles` and `spatial`.
+"""
 
-__all__ = [
-    "chamfer",
-    "chamfer_distance",
-    "density_error",
-    "ejected_fraction",
-    "escaped",
-    "evaluate_pair",
-    "flow_direction",
-    "front_deviation",
-    "front_position",
-    "impact_frame",
-    "in_solids",
-    "kinetic_energy",
-    "mse20",
-    "position_mse",
-    "rest_speed",
-    "sph_density",
-    "volume_error",
-]
+from nnsph.eval import metrics as _metrics
+from nnsph.eval.metrics import *  # noqa: F403
+
+__all__ = list(_metrics.__all__)

@@ -15,6 +15,7 @@ import numpy as np
 
 import nnsph
 from nnsph.data.plots import plot_pressure_histograms
+from nnsph.eval.bars import passes_all
 from nnsph.eval.bench import THESIS_NEURAL, THESIS_WCSPH
 from nnsph.io.atomic import write_text
 from nnsph.io.trajectory import read_trajectory
@@ -46,10 +47,10 @@ def fmt(v, digits=3) -> str:
 
 
 def scalar(report: dict, side: str, key: str):
-    """A metric of the reference ("reference") or model ("model") run, or a pair metric."""
-    if key in report.get(side, {}):
-        return report[side][key]
-    return report.get(key)
+    """A metric of the reference ("reference") or model ("model") run, or a pair metric; NaN
+    where the report has none (a failed run is not rated)."""
+    value = report[side][key] if key in report.get(side, {}) else report.get(key)
+    return math.nan if value is None else value
 
 
 def wall_climb(edir: Path, side_cells: float = 3.0, seconds: float = 1.0) -> tuple[float, float]:
@@ -155,24 +156,24 @@ def _figures(out: Path, fig_dir: Path) -> None:
 
 
 def _quality_bars(metrics: dict) -> list[str]:
-    """The bundled-model quality bars, checked for every model."""
-    L = ["## Quality bars (bundled-model criteria)", "",
-         "| model | in_solids = escaped = 0 | resting rest_speed < 1% of dam-break peak mean speed | dam front_deviation <= 10% | falling ejected <= WCSPH + 2 pts | mean density error <= 2x WCSPH (all scenes) |",
-         "|---|---|---|---|---|---|"]
+    """The quality bars of `nnsph.eval.bars` (docs/quality_bars.md), as evaluate computed them."""
+    L = ["## Quality bars (docs/quality_bars.md)", "",
+         "Bars passed per scene (`bars` of each metrics.json). One member per run: a bar relative to WCSPH's "
+         "noise floor whose value lies above its absolute floor is undecided (?); `nnsph compare --ensemble 4` "
+         "decides it.", "", "| model | " + " | ".join(SCENES) + " | all |", "|---|" + "---|" * (len(SCENES) + 1)]
     for m in ALL_MODELS:
-        if not all((m, s) in metrics for s in SCENES):
+        bars = {s: metrics[(m, s)].get("bars") for s in SCENES if (m, s) in metrics}
+        if not bars or not all(bars.values()):
             continue
-        rows = {s: metrics[(m, s)] for s in SCENES}
-        solids = all(scalar(r, "model", "in_solids") == 0 and scalar(r, "model", "escaped") == 0 for r in rows.values())
-        peak = scalar(rows["dam_break"], "reference", "peak_mean_speed")
-        rs = scalar(rows["resting_fluid"], "model", "rest_speed")
-        rest_ok = f"{'yes' if peak and rs < 0.01 * peak else 'NO'} ({fmt(rs)} vs {fmt(0.01 * peak) if peak else '-'})"
-        fd = scalar(rows["dam_break"], "model", "front_deviation")
-        ej, ej_ref = scalar(rows["falling_fluid"], "model", "ejected_fraction"), scalar(rows["falling_fluid"], "reference", "ejected_fraction")
-        dens = [scalar(r, "model", "density_error_mean") / max(scalar(r, "reference", "density_error_mean"), 1e-12) for r in rows.values()]
-        L.append(f"| {m} | {'yes' if solids else 'NO'} | {rest_ok} | {'yes' if fd <= 0.10 else 'NO'} ({fmt(fd)}) | "
-                 f"{'yes' if ej <= ej_ref + 0.02 else 'NO'} ({fmt(ej)} vs {fmt(ej_ref)}) | "
-                 f"{'yes' if max(dens) <= 2 else 'NO'} (worst {fmt(max(dens))}x) |")
+        cells = []
+        for b in bars.values():
+            failed = [n for n, x in b.items() if x["pass"] is False]
+            undecided = [n for n, x in b.items() if x["pass"] is None]
+            cells.append(f"{sum(x['pass'] is True for x in b.values())}/{len(b)}" + (f"; fails {', '.join(failed)}" if failed else "")
+                         + (f"; ? {', '.join(undecided)}" if undecided else ""))
+        verdicts = [passes_all(b) for b in bars.values()]
+        overall = "NO" if False in verdicts else ("?" if None in verdicts else "yes")
+        L.append(f"| {m} | " + " | ".join(cells) + f" | {overall} |")
     return L + [""]
 
 

@@ -1,0 +1,105 @@
+"""``nnsph compare``: one table of every model on every scene, as ensembles against WCSPH."""
+
+from __future__ import annotations
+
+import shlex
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+DEFAULT_SCENES = "dam_break,resting_fluid,falling_fluid,block_into_pool,two_columns,dam_break_wide"
+
+
+def _fail(console: Console, message: str) -> None:
+    console.print(f"[red]error:[/red] {message}", highlight=False)
+    raise typer.Exit(2)
+
+
+def parse_models(console: Console, items: list[str]) -> dict[str, str]:
+    """NAME=PATH items (PATH: a model folder, model.pt or a preset) -> {name: spec}; a bare
+    preset name stands for itself."""
+    models = {}
+    for item in items:
+        name, sep, spec = item.partition("=")
+        if not sep:
+            name, spec = item, item
+        name, spec = name.strip(), spec.strip()
+        if not name or not spec:
+            _fail(console, f"--model {item!r}: expected NAME=PATH (a model folder or a preset)")
+        if name in models or name == "WCSPH":
+            _fail(console, f"--model {item!r}: the name {name!r} is {'WCSPH' if name == 'WCSPH' else 'used twice'}")
+        models[name] = spec
+    return models
+
+
+def compare_command(
+    model: Annotated[list[str], typer.Option("--model", help='NAME=PATH, repeatable; PATH a model folder or model.pt, '
+                                             'or a preset: oracle, grid_eos, thesis, wcsph.')],
+    scenes: Annotated[str, typer.Option("--scenes", help="Comma-separated bundled scene names or scene TOMLs.")] = DEFAULT_SCENES,
+    ensemble: Annotated[int, typer.Option("--ensemble", min=1, help="Members per solver and scene.")] = 4,
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/comparison"),
+    frames: Annotated[Optional[int], typer.Option("--frames", min=2, help="Override every scene's frames.")] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the members' nudges.")] = 0,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=0, help="Processes (default: one per core; "
+                                                   "0: in this process).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
+) -> None:
+    """Every model on every scene as K-member ensembles against one WCSPH ensemble per scene:
+    OUT/comparison.md and .json (medians with spread, pass/fail per bar), OUT/strips_<scene>.png."""
+    from nnsph.eval.bars import passes_all
+    from nnsph.eval.compare import compare
+    from nnsph.eval.ensemble import Nudge
+    from nnsph.pressure.factory import pressure_model
+    from nnsph.scene.config import SceneError, load_scene
+
+    console = Console(soft_wrap=True, width=max(Console().width, 100))
+    if not model:
+        _fail(console, "give at least one --model NAME=PATH")
+    models = parse_models(console, model)
+    loaded = {}
+    for name in [s.strip() for s in scenes.split(",") if s.strip()]:
+        try:
+            sc = load_scene(name, [f"time.frames={frames}"] if frames else [])
+        except SceneError as err:
+            _fail(console, str(err))
+        loaded[sc.name] = sc
+    if not loaded:
+        _fail(console, "--scenes names no scene")
+    for m, spec in models.items():  # every model must fit every scene before anything runs
+        for s, sc in loaded.items():
+            try:
+                pressure_model(sc, spec)
+            except ValueError as err:  # ModelFileError, ModelSpecError
+                _fail(console, f"--model {m}={spec} on scene {s}: {err}")
+    if out.exists() and not out.is_dir():
+        _fail(console, f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        _fail(console, f"--out {out}: cannot create the folder ({err.strerror})")
+    args = [a for m, spec in models.items() for a in ("--model", f"{m}={spec}")]
+    args += ["--scenes", ",".join(loaded), "--ensemble", str(ensemble), "--out", str(out)]
+    args += (["--frames", str(frames)] if frames else []) + (["--seed", str(seed)] if seed else [])
+    command = "nnsph compare " + " ".join(shlex.quote(a) for a in args)
+    result = compare(models, loaded, out, ensemble=ensemble, frames=frames, nudge=Nudge(seed=seed),
+                     workers=workers, progress=not quiet, command=command)
+    t = Table("model", *result["scenes"], title=f"bars passed ({ensemble} members; {result['host']})")
+    for m in models:
+        cells = []
+        for s in result["scenes"]:
+            r = result["results"][s]["models"][m]
+            n = sum(b["pass"] is True for b in r["bars"].values())
+            mark = {True: "[green]all[/green]", False: "[red]fail[/red]", None: "[yellow]?[/yellow]"}[passes_all(r["bars"])]
+            cells.append(f"{n}/{len(r['bars'])} {mark}")
+        t.add_row(m, *cells)
+    console.print(t)
+    console.print(f"wrote {out}/comparison.md, comparison.json, " + ", ".join(result["figures"])
+                  + f" in {result['seconds'] / 60:.1f} min", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``compare`` command to ``app``."""
+    app.command("compare")(compare_command)

@@ -1,0 +1,206 @@
+"""Ensembles: K runs of a solver from nudged initial states, their statistics, and WCSPH's
+member-to-member distance (the noise floor no model can beat).
+
+Member k of every solver starts from the same state: the scene's seeding with a seeded,
+physically irrelevant nudge on the initial velocity (`Nudge`); member 0 is un-nudged, so a
+one-member ensemble is the plain run. A chaotic flow turns the nudge into a different run;
+a model is judged by the median over members and against the floor.
+
+Jobs are plain frozen dataclasses holding the scene as TOML text, so they travel to worker
+processes; each member builds its own pressure model through the factory.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nnsph.eval.metrics import PAIR_METRICS, RUN_METRICS, jsonable, pair_metrics, run_metrics, sinkhorn_self
+from nnsph.io.trajectory import Trajectory, read_trajectory
+from nnsph.pressure.base import PressureModel
+from nnsph.pressure.factory import WCSPH, pressure_model
+from nnsph.run import RunResult, simulate, write_run
+from nnsph.scene.config import Scene, scene_from_dict
+from nnsph.scene.seeding import initial_fluid
+from nnsph.sph.params import SPHParams
+
+NUDGE = 1e-6  # cells/s: far below anything physical (gravity gives ~3e-1 cells/s per frame)
+
+
+@dataclass(frozen=True)
+class Nudge:
+    """Member k > 0 adds scale * N(0, 1) cells/s to each initial velocity component, drawn by
+    `np.random.default_rng([seed, k])`; member 0 is un-nudged."""
+
+    scale: float = NUDGE
+    seed: int = 0
+
+    def member_seed(self, k: int) -> list[int] | None:
+        return None if k == 0 else [self.seed, k]
+
+    def initial_state(self, scene: Scene, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fluid (x0 [n, 2], v0 [n, 2]) of member k [length, length/s]."""
+        x0, v0 = initial_fluid(scene)
+        if k > 0:
+            rng = np.random.default_rng(self.member_seed(k))
+            v0 = v0 + self.scale * scene.dx * rng.standard_normal(v0.shape)
+        return x0, v0
+
+    def record(self, members: int) -> dict:
+        """The nudge as metrics.json records it."""
+        return {"field": "velocity", "scale": self.scale, "units": "cells/s",
+                "distribution": "independent standard normal per particle and axis, times scale",
+                "rng": "numpy default_rng(seed); member 0 un-nudged", "seed": self.seed,
+                "member_seeds": [self.member_seed(k) for k in range(members)]}
+
+
+@dataclass(frozen=True)
+class RunJob:
+    """One member run: `model` is a factory name or model path (`WCSPH` for the reference)."""
+
+    scene_toml: str
+    model: str
+    member: int
+    out_dir: str
+    nudge: Nudge = field(default_factory=Nudge)
+    frames: int | None = None
+
+
+@dataclass(frozen=True)
+class PairJob:
+    """Pair metrics of the runs in two run folders; `series`: also both runs' per-frame series."""
+
+    scene_toml: str
+    ref_dir: str
+    model_dir: str
+    direction: str
+    self_ref: tuple[float, ...] | None = None
+    self_model: tuple[float, ...] | None = None
+    series: bool = False
+
+
+def pair_job(scene_toml: str, ref: dict, model: dict, direction: str, series: bool = False) -> PairJob:
+    """The `PairJob` of two member runs (`run_info`s), reusing their Sinkhorn self terms."""
+    def terms(info):
+        return None if info["sinkhorn_self"] is None else tuple(info["sinkhorn_self"])
+
+    return PairJob(scene_toml, ref["dir"], model["dir"], direction, terms(ref), terms(model), series)
+
+
+def job_scene(scene_toml: str) -> Scene:
+    return scene_from_dict(tomllib.loads(scene_toml), source="<ensemble job>")
+
+
+def _one_thread() -> None:
+    import numba
+    import torch
+
+    numba.set_num_threads(1)
+    torch.set_num_threads(1)
+
+
+def simulate_member(scene: Scene, model: PressureModel, member: int, nudge: Nudge, frames: int | None = None,
+                    threads: int | None = None, progress: bool = False, solver_name: str | None = None) -> RunResult:
+    """Run member `member` of `model` (its nudged initial state)."""
+    return simulate(scene, model, frames=frames, progress=progress, threads=threads, solver_name=solver_name,
+                    initial=nudge.initial_state(scene, member))
+
+
+def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int, path: Path) -> dict:
+    """What a member run reports: its status, timing, single-run scalars and Sinkhorn self terms."""
+    P = SPHParams.from_scene(scene)
+    scalars, _ = run_metrics(res.trajectory, P.rho0, P.h, P.m, scene.solid_mask(), scene.dx, "+x")
+    ok = scalars["status"] == "ok"
+    return jsonable({
+        "member": member, "solver": model.name, "source": model.source, "notes": list(model.notes),
+        "status": scalars["status"], "steps": res.steps, "seconds": res.seconds, "steps_per_s": res.steps_per_s,
+        "n_clipped": res.n_clipped, "dir": str(path.parent), "metrics": scalars,
+        "sinkhorn_self": sinkhorn_self(res.trajectory, scene.dx).tolist() if ok else None,
+    })
+
+
+def run_member(job: RunJob, model: PressureModel | None = None, threads: int | None = 1,
+               progress: bool = False) -> dict:
+    """Run one member, write DIR/scene.toml and DIR/trajectory.h5, return its `run_info`.
+
+    `model`: a built pressure model to use instead of building `job.model` by the factory.
+    """
+    if threads == 1:
+        _one_thread()
+    scene = job_scene(job.scene_toml)
+    model = model if model is not None else pressure_model(scene, job.model)
+    res = simulate_member(scene, model, job.member, job.nudge, job.frames, threads, progress,
+                          solver_name=WCSPH if job.model == WCSPH else None)
+    path = write_run(job.out_dir, scene, res)
+    return run_info(scene, res, model, job.member, path)
+
+
+def score_pair(job: PairJob) -> dict:
+    """`pair_metrics` of the two runs (and, with `job.series`, both runs' `run_metrics`)."""
+    _one_thread()
+    scene = job_scene(job.scene_toml)
+    ref, model = read_trajectory(job.ref_dir), read_trajectory(job.model_dir)
+    return score_trajectories(scene, ref, model, job.direction, job.self_ref, job.self_model, job.series)
+
+
+def score_trajectories(scene: Scene, ref: Trajectory, model: Trajectory, direction: str, self_ref=None,
+                       self_model=None, series: bool = False) -> dict:
+    """{"pair": scalars, "series": ...}; series holds "reference", "model" (`run_metrics`),
+    "chamfer", "position_mse" when asked for, and run scalars as "reference_scalars" /
+    "model_scalars"."""
+    solid = scene.solid_mask()
+    sa, sb = (None if s is None else np.array([np.nan if v is None else v for v in s], dtype=float)
+              for s in (self_ref, self_model))
+    pair, pair_series = pair_metrics(ref, model, scene.dx, solid.shape, direction, SPHParams.from_scene(scene).m,
+                                     sa, sb)
+    out = {"pair": pair}
+    if series:
+        P = SPHParams.from_scene(scene)
+        rs, rser = run_metrics(ref, P.rho0, P.h, P.m, solid, scene.dx, direction)
+        ms, mser = run_metrics(model, P.rho0, P.h, P.m, solid, scene.dx, direction)
+        out |= {"series": {"reference": rser, "model": mser, **pair_series},
+                "reference_scalars": rs, "model_scalars": ms}
+    return jsonable(out)
+
+
+def spread(values: list) -> dict:
+    """{"median", "min", "max", "values"} of the members' values; None-valued members (runs
+    that cannot be rated) are left out, and all four are None when none is left."""
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return {"median": None, "min": None, "max": None, "values": list(values)}
+    a = np.asarray(vals, dtype=float)
+    return jsonable({"median": float(np.median(a)), "min": float(a.min()), "max": float(a.max()),
+                     "values": list(values)})
+
+
+def ensemble_block(reference: list[dict], model: list[dict], pairs: list[dict], floor_pairs: list[dict],
+                   nudge: Nudge) -> dict:
+    """The `ensemble` block of metrics.json.
+
+    reference, model: `run_info` per member (member order); pairs: `score_pair` results of
+    model member k against reference member k; floor_pairs: reference member i against j
+    (i < j). Statistics leave out runs that are not ok ("failed" lists them).
+    """
+    K = len(model)
+    floor = {k: spread([p["pair"][k] for p in floor_pairs])["median"] for k in PAIR_METRICS}
+    return jsonable({
+        "members": K,
+        "nudge": nudge.record(K),
+        "model": {k: spread([r["metrics"].get(k) for r in model]) for k in RUN_METRICS},
+        "reference": {k: spread([r["metrics"].get(k) for r in reference]) for k in RUN_METRICS},
+        "pair": {k: spread([p["pair"][k] for p in pairs]) for k in PAIR_METRICS},
+        "noise_floor": floor,
+        "noise_floor_pairs": len(floor_pairs),
+        "status": {"model": [r["status"] for r in model], "reference": [r["status"] for r in reference]},
+        "failed": {"model": [r["member"] for r in model if r["status"] != "ok"],
+                   "reference": [r["member"] for r in reference if r["status"] != "ok"]},
+    })
+
+
+def floor_pairs_of(K: int) -> list[tuple[int, int]]:
+    """Reference member pairs (i, j), i < j, whose distances make the noise floor."""
+    return [(i, j) for i in range(K) for j in range(i + 1, K)]
