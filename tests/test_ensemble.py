@@ -71,10 +71,12 @@ def test_bars_against_the_noise_floor_and_absolute_floors():
     assert b == {"value": 0.1, "limit": pytest.approx(0.15), "pass": True}
     b = quality_bars(_block(pair={"mass_profile_x": 0.1}, floor={"mass_profile_x": 0.01}))["mass_profile_x"]
     assert b["limit"] == 0.08 and b["pass"] is False
-    # the settled shape: 2x, absolute 0.04; centre of mass: absolute 1 cell
-    b = quality_bars(_block(pair={"late_profile_x": 0.07}, floor={"late_profile_x": 0.033}))["late_profile_x"]
-    assert b["limit"] == pytest.approx(0.066) and b["pass"] is False
-    assert quality_bars(_block(pair={"com_distance": 0.9}))["com_distance"]["pass"] is True
+    # the settled shape: 3x, absolute 0.04; centre of mass: absolute 2 cells
+    b = quality_bars(_block(pair={"late_profile_x": 0.11}, floor={"late_profile_x": 0.033}))["late_profile_x"]
+    assert b["limit"] == pytest.approx(0.099) and b["pass"] is False
+    assert quality_bars(_block(pair={"late_profile_x": 0.035}))["late_profile_x"]["pass"] is True
+    assert quality_bars(_block(pair={"com_distance": 1.9}))["com_distance"]["pass"] is True
+    assert quality_bars(_block(pair={"com_distance": 2.1}, floor={"com_distance": 0.5}))["com_distance"]["pass"] is False
     # no floor (one member): below the absolute floor passes, above it is undecided
     no_floor = {k: None for k in PAIR_METRICS}
     assert quality_bars(_block(pair={"late_profile_y": 0.03}, floor=no_floor))["late_profile_y"]["pass"] is True
@@ -161,6 +163,17 @@ def test_compare_writes_the_table_strips_and_json(scene_file, tmp_path):
     assert (out / "strips_tiny_dam.png").stat().st_size > 0
     # the WCSPH ensemble is run once per scene and shared
     assert sorted(p.name for p in (out / "runs" / "tiny_dam").iterdir()) == ["WCSPH", "geos", "oracle"]
+    # a model added with --resume runs only its own members; another configuration is refused
+    stamp = (out / "runs" / "tiny_dam" / "WCSPH" / "1" / "trajectory.h5").stat().st_mtime_ns
+    args = ["compare", "--model", "oracle", "--model", "geos=grid_eos", "--model", "w=wcsph", "--scenes",
+            str(scene_file), "--ensemble", "2", "--workers", "0", "--out", str(out), "--quiet", "--resume"]
+    r = runner.invoke(app, args + ["--frames", "6"])
+    assert r.exit_code == 0, r.output
+    assert (out / "runs" / "tiny_dam" / "WCSPH" / "1" / "trajectory.h5").stat().st_mtime_ns == stamp
+    res = json.loads((out / "comparison.json").read_text())
+    assert res["results"]["tiny_dam"]["models"]["w"]["ensemble"]["pair"]["mse20"]["max"] == 0.0  # WCSPH itself
+    r = runner.invoke(app, args + ["--frames", "7"])
+    assert r.exit_code == 2 and "another configuration" in r.output
 
 
 def test_compare_errors_are_clear(scene_file, tmp_path):

@@ -45,13 +45,15 @@ def compare_command(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the members' nudges.")] = 0,
     workers: Annotated[Optional[int], typer.Option("--workers", min=0, help="Processes (default: one per core; "
                                                    "0: in this process).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Reuse member runs finished in OUT/runs with the same "
+                                         "scene, model file, member, nudge and frames.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
 ) -> None:
     """Every model on every scene as K-member ensembles against one WCSPH ensemble per scene:
     OUT/comparison.md and .json (medians with spread, pass/fail per bar), OUT/strips_<scene>.png."""
     from nnsph.eval.bars import passes_all
     from nnsph.eval.compare import compare
-    from nnsph.eval.ensemble import Nudge
+    from nnsph.eval.ensemble import Nudge, RunMismatch
     from nnsph.pressure.factory import pressure_model
     from nnsph.scene.config import SceneError, load_scene
 
@@ -84,8 +86,11 @@ def compare_command(
     args += ["--scenes", ",".join(loaded), "--ensemble", str(ensemble), "--out", str(out)]
     args += (["--frames", str(frames)] if frames else []) + (["--seed", str(seed)] if seed else [])
     command = "nnsph compare " + " ".join(shlex.quote(a) for a in args)
-    result = compare(models, loaded, out, ensemble=ensemble, frames=frames, nudge=Nudge(seed=seed),
-                     workers=workers, progress=not quiet, command=command)
+    try:
+        result = compare(models, loaded, out, ensemble=ensemble, frames=frames, nudge=Nudge(seed=seed),
+                         workers=workers, progress=not quiet, command=command, resume=resume)
+    except RunMismatch as err:
+        _fail(console, str(err))
     t = Table("model", *result["scenes"], title=f"bars passed ({ensemble} members; {result['host']})")
     for m in models:
         cells = []

@@ -42,10 +42,10 @@ PAIR_ROWS = ("mse20", "chamfer_mean", "front_deviation", "front_error_mean", "ma
 
 
 def _spread(s: dict) -> str:
-    """median [min, max] of an ensemble statistic."""
+    """median [min, max] of an ensemble statistic (Rich markup escaped)."""
     if s["median"] is None:
         return "-"
-    return f"{_fmt(s['median'])} [{_fmt(s['min'])}, {_fmt(s['max'])}]"
+    return f"{_fmt(s['median'])} \\[{_fmt(s['min'])}, {_fmt(s['max'])}]"
 
 
 def print_evaluation(console: Console, report: dict) -> None:
@@ -55,7 +55,7 @@ def print_evaluation(console: Console, report: dict) -> None:
     run, ens = report["run"], report["ensemble"]
     K = ens["members"]
     title = (f"{run['scene']}: WCSPH vs {run['solver']} ({run['n_fluid']} fluid particles"
-             + (f"; median [min, max] over {K} members)" if K > 1 else ")"))
+             + (f"; median \\[min, max] over {K} members)" if K > 1 else ")"))
     t = Table("metric", "WCSPH", run["solver"], title=title)
     for key in RUN_ROWS:
         if K > 1 and key in ens["reference"]:
@@ -66,7 +66,7 @@ def print_evaluation(console: Console, report: dict) -> None:
     console.print(t)
     p = Table("pair metric", f"{run['solver']} vs WCSPH", "noise floor (WCSPH vs WCSPH)",
               title=f"pair metrics over {report['n_frames_compared']} frames"
-                    + (f", median [min, max] over {K} pairs; floor: median of {ens['noise_floor_pairs']} pairs"
+                    + (f", median \\[min, max] over {K} pairs; floor: median of {ens['noise_floor_pairs']} pairs"
                        if K > 1 else " (one member: no noise floor)"))
     for key in PAIR_ROWS:
         value = _spread(ens["pair"][key]) if K > 1 else _fmt(report[key])

@@ -15,9 +15,10 @@ from __future__ import annotations
 import math
 
 FLOOR_FACTOR = 3.0  # time-mean pair metrics: within 3x WCSPH's noise floor ...
-SHAPE_FACTOR = 2.0  # ... and the settled shape within 2x
-# absolute floors where WCSPH's members barely differ (the resting pool): [mass fraction] or [cells]
-ABSOLUTE_FLOOR = {"mass_profile_x": 0.08, "mass_profile_y": 0.08, "com_distance": 1.0,
+SHAPE_FACTOR = 3.0  # ... and the settled shape too (2x failed the oracle: docs/quality_bars.md)
+# absolute floors where WCSPH's members barely differ (the resting pool): [mass fraction] or [cells];
+# the centre of mass at 2 cells, not 1 (the oracle's is 1.0-1.5 cells off on the dam breaks)
+ABSOLUTE_FLOOR = {"mass_profile_x": 0.08, "mass_profile_y": 0.08, "com_distance": 2.0,
                   "late_profile_x": 0.04, "late_profile_y": 0.04}
 FLOOR_BARS = {"mass_profile_x": FLOOR_FACTOR, "mass_profile_y": FLOOR_FACTOR, "com_distance": FLOOR_FACTOR,
               "late_profile_x": SHAPE_FACTOR, "late_profile_y": SHAPE_FACTOR}

@@ -16,7 +16,17 @@ from pathlib import Path
 
 import nnsph
 from nnsph.eval.bars import BAR_NAMES, bar_cell, passes_all, quality_bars
-from nnsph.eval.ensemble import Nudge, RunJob, ensemble_block, floor_pairs_of, pair_job, run_member, score_pair, spread
+from nnsph.eval.ensemble import (
+    Nudge,
+    RunJob,
+    ensemble_block,
+    finished_run,
+    floor_pairs_of,
+    pair_job,
+    run_member,
+    score_pair,
+    spread,
+)
 from nnsph.eval.metrics import PAIR_METRICS, RUN_METRICS
 from nnsph.eval.parallel import Workers
 from nnsph.eval.runs import strip_every
@@ -54,11 +64,14 @@ def run_dir(out: Path, scene: str, name: str, k: int) -> Path:
 
 def compare(models: dict[str, str], scenes: dict[str, Scene], out: Path, ensemble: int = 4,
             frames: int | None = None, nudge: Nudge = Nudge(), workers: int | None = None,
-            progress: bool = True, command: str | None = None) -> dict:
+            progress: bool = True, command: str | None = None, resume: bool = False) -> dict:
     """Run and score every model (name -> factory spec: model folder or preset) on every scene
     (name -> `Scene`) with `ensemble` members each; write OUT's files; return comparison.json's content.
 
     Every (model, scene) must build (`nnsph.pressure.factory.pressure_model`): the caller checks.
+    resume: reuse member runs finished under OUT/runs with the same key (a model added to an
+    earlier comparison runs only its own members); raises `RunMismatch` before any compute
+    when a folder holds a run of another configuration.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -66,8 +79,11 @@ def compare(models: dict[str, str], scenes: dict[str, Scene], out: Path, ensembl
     t0 = time.perf_counter()
     tomls = {s: scene_to_toml(sc) for s, sc in scenes.items()}
     solvers = {REFERENCE: WCSPH, **models}
-    jobs = {(s, name, k): RunJob(tomls[s], spec, k, str(run_dir(out, s, name, k)), nudge, frames)
+    jobs = {(s, name, k): RunJob(tomls[s], spec, k, str(run_dir(out, s, name, k)), nudge, frames, resume)
             for s in scenes for name, spec in solvers.items() for k in range(K)}
+    if resume:
+        for job in jobs.values():
+            finished_run(job)  # RunMismatch here, not in a worker
     with Workers(workers) as pool:
         done = dict(pool.map(run_member, jobs.values(), f"runs ({len(jobs)})", progress))
         info = {key: done[job] for key, job in jobs.items()}

@@ -12,21 +12,26 @@ processes; each member builds its own pressure model through the factory.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+import nnsph
 from nnsph.eval.metrics import PAIR_METRICS, RUN_METRICS, jsonable, pair_metrics, run_metrics, sinkhorn_self
 from nnsph.io.trajectory import Trajectory, read_trajectory
 from nnsph.pressure.base import PressureModel
-from nnsph.pressure.factory import WCSPH, pressure_model
+from nnsph.io.atomic import write_json
+from nnsph.pressure.factory import GRID_EOS, ORACLE, THESIS, WCSPH, bundled_model_path, pressure_model
 from nnsph.run import RunResult, simulate, write_run
 from nnsph.scene.config import Scene, scene_from_dict
 from nnsph.scene.seeding import initial_fluid
 from nnsph.sph.params import SPHParams
 
+RUN_RECORD = "run.json"  # beside a member's trajectory: its job key and run_info
 NUDGE = 1e-6  # cells/s: far below anything physical (gravity gives ~3e-1 cells/s per frame)
 
 
@@ -67,6 +72,7 @@ class RunJob:
     out_dir: str
     nudge: Nudge = field(default_factory=Nudge)
     frames: int | None = None
+    resume: bool = False  # reuse a finished run of the same key (`finished_run`)
 
 
 @dataclass(frozen=True)
@@ -94,14 +100,6 @@ def job_scene(scene_toml: str) -> Scene:
     return scene_from_dict(tomllib.loads(scene_toml), source="<ensemble job>")
 
 
-def _one_thread() -> None:
-    import numba
-    import torch
-
-    numba.set_num_threads(1)
-    torch.set_num_threads(1)
-
-
 def simulate_member(scene: Scene, model: PressureModel, member: int, nudge: Nudge, frames: int | None = None,
                     threads: int | None = None, progress: bool = False, solver_name: str | None = None) -> RunResult:
     """Run member `member` of `model` (its nudged initial state)."""
@@ -122,25 +120,62 @@ def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int, pa
     })
 
 
+def model_identity(spec: str) -> str:
+    """A preset's name, or the SHA-256 of the model file a path (or "thesis") names."""
+    if spec in (WCSPH, ORACLE, GRID_EOS):
+        return spec
+    path = bundled_model_path() if spec == THESIS else Path(spec)
+    path = path / "model.pt" if path.is_dir() else path
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else f"missing:{path}"
+
+
+def job_key(job: RunJob) -> dict:
+    """What a finished member run must match to be reused: scene text, model (file hash), member,
+    nudge, frames and the package version."""
+    return {"scene": hashlib.sha256(job.scene_toml.encode()).hexdigest(), "model": model_identity(job.model),
+            "member": job.member, "nudge": [job.nudge.scale, job.nudge.seed], "frames": job.frames,
+            "nnsph": nnsph.__version__}
+
+
+class RunMismatch(ValueError):
+    """A run folder holds a finished run of another configuration."""
+
+
+def finished_run(job: RunJob) -> dict | None:
+    """The recorded `run_info` of job.out_dir if it holds a finished run of the same `job_key`;
+    None if it holds none. Raises `RunMismatch` for a run of another key."""
+    record = Path(job.out_dir) / RUN_RECORD
+    if not (record.is_file() and (Path(job.out_dir) / "trajectory.h5").is_file()):
+        return None
+    saved = json.loads(record.read_text())
+    if saved.get("key") != job_key(job):
+        raise RunMismatch(f"{job.out_dir} holds a run of another configuration (scene, model file, member, nudge, "
+                          f"frames or nnsph version differ; {record}); use another output folder")
+    return saved["info"]
+
+
 def run_member(job: RunJob, model: PressureModel | None = None, threads: int | None = 1,
                progress: bool = False) -> dict:
-    """Run one member, write DIR/scene.toml and DIR/trajectory.h5, return its `run_info`.
+    """Run one member, write DIR/scene.toml, DIR/trajectory.h5 and DIR/run.json (key and info),
+    return its `run_info`; with `job.resume`, a finished run of the same key is reused.
 
-    `model`: a built pressure model to use instead of building `job.model` by the factory.
+    `model`: a built pressure model to use instead of building `job.model` by the factory;
+    `threads`: Numba threads of the run (None: `nnsph.run.simulate`'s choice).
     """
-    if threads == 1:
-        _one_thread()
+    if job.resume and (info := finished_run(job)) is not None:
+        return info
     scene = job_scene(job.scene_toml)
     model = model if model is not None else pressure_model(scene, job.model)
     res = simulate_member(scene, model, job.member, job.nudge, job.frames, threads, progress,
                           solver_name=WCSPH if job.model == WCSPH else None)
     path = write_run(job.out_dir, scene, res)
-    return run_info(scene, res, model, job.member, path)
+    info = run_info(scene, res, model, job.member, path)
+    write_json(Path(job.out_dir) / RUN_RECORD, {"key": job_key(job), "info": info})
+    return info
 
 
 def score_pair(job: PairJob) -> dict:
     """`pair_metrics` of the two runs (and, with `job.series`, both runs' `run_metrics`)."""
-    _one_thread()
     scene = job_scene(job.scene_toml)
     ref, model = read_trajectory(job.ref_dir), read_trajectory(job.model_dir)
     return score_trajectories(scene, ref, model, job.direction, job.self_ref, job.self_model, job.series)
@@ -195,6 +230,7 @@ def ensemble_block(reference: list[dict], model: list[dict], pairs: list[dict], 
         "pair": {k: spread([p["pair"][k] for p in pairs]) for k in PAIR_METRICS},
         "noise_floor": floor,
         "noise_floor_pairs": len(floor_pairs),
+        "noise_floor_spread": {k: spread([p["pair"][k] for p in floor_pairs]) for k in PAIR_METRICS},
         "status": {"model": [r["status"] for r in model], "reference": [r["status"] for r in reference]},
         "failed": {"model": [r["member"] for r in model if r["status"] != "ok"],
                    "reference": [r["member"] for r in reference if r["status"] != "ok"]},

@@ -17,8 +17,8 @@ def default_workers() -> int:
 class Workers:
     """A pool for several rounds of jobs (`map`), started on first use and kept until closed.
 
-    workers: processes (default: one per core); 0 runs every job here, in order. Each worker
-    has one thread; job functions set their own Numba / torch threads. Use as a context manager.
+    workers: processes (default: one per core); 0 runs every job here, in order. A worker runs
+    one job at a time with one Numba and one torch thread. Use as a context manager.
     """
 
     def __init__(self, workers: int | None = None):
@@ -63,7 +63,7 @@ class Workers:
             from dask.distributed import as_completed
 
             client = self._start()
-            futures = {client.submit(fn, job, pure=False): job for job in jobs}
+            futures = {client.submit(_single_threaded, fn, job, pure=False): job for job in jobs}
             for fut in as_completed(futures):
                 result = fut.result()
                 bar.advance()
@@ -75,6 +75,17 @@ def run_parallel(fn: Callable[[Any], Any], jobs: Iterable[Any], workers: int | N
     """One round of `Workers.map` in a pool of its own."""
     with Workers(workers) as pool:
         yield from pool.map(fn, jobs, label, progress)
+
+
+def _single_threaded(fn: Callable[[Any], Any], job: Any) -> Any:
+    """fn(job) in a worker, with one Numba thread (thread-local, so set in the task's thread)
+    and one torch thread: the pool already runs one job per core."""
+    import numba
+    import torch
+
+    numba.set_num_threads(1)
+    torch.set_num_threads(1)
+    return fn(job)
 
 
 class _Bar:
