@@ -99,7 +99,9 @@ def compare(models: dict[str, str], scenes: dict[str, Scene], out: Path, ensembl
         ref = [info[s, REFERENCE, k] for k in range(K)]
         floors = [scored[job] for (sc, _, _), job in floor_jobs.items() if sc == s]
         entry = {"reference": {k: spread([r["metrics"].get(k) for r in ref]) for k in RUN_METRICS},
-                 "reference_status": [r["status"] for r in ref], "models": {}}
+                 "reference_status": [r["status"] for r in ref],
+                 "noise_floor": {k: spread([f["pair"][k] for f in floors])["median"] for k in PAIR_METRICS},
+                 "models": {}}
         for name in models:
             mine = [info[s, name, k] for k in range(K)]
             block = ensemble_block(ref, mine, [scored[pair_jobs[s, name, k]] for k in range(K)], floors, nudge)
@@ -107,8 +109,6 @@ def compare(models: dict[str, str], scenes: dict[str, Scene], out: Path, ensembl
             entry["models"][name] = {"solver": mine[0]["solver"], "source": mine[0]["source"],
                                      "steps_per_s": spread([r["steps_per_s"] for r in mine]),
                                      "ensemble": block, "bars": bars, "passes_all": passes_all(bars)}
-            entry["noise_floor"] = block["noise_floor"]
-        entry.setdefault("noise_floor", {k: spread([f["pair"][k] for f in floors])["median"] for k in PAIR_METRICS})
         results[s] = entry
     result = {"command": command, "host": host_cpu(), "nnsph_version": nnsph.__version__, "members": K,
               "frames": frames, "nudge": nudge.record(K), "scenes": list(scenes), "models": dict(models),
