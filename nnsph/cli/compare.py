@@ -10,6 +10,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from nnsph.cli.common import check_out_dir
+
 DEFAULT_SCENES = "dam_break,resting_fluid,falling_fluid,block_into_pool,two_columns,dam_break_wide"
 
 
@@ -58,6 +60,7 @@ def compare_command(
     from nnsph.scene.config import SceneError, load_scene
 
     console = Console(soft_wrap=True, width=max(Console().width, 100))
+    check_out_dir(out)
     if not model:
         _fail(console, "give at least one --model NAME=PATH")
     models = parse_models(console, model)
@@ -76,12 +79,6 @@ def compare_command(
                 pressure_model(sc, spec)
             except ValueError as err:  # ModelFileError, ModelSpecError
                 _fail(console, f"--model {m}={spec} on scene {s}: {err}")
-    if out.exists() and not out.is_dir():
-        _fail(console, f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        _fail(console, f"--out {out}: cannot create the folder ({err.strerror})")
     args = [a for m, spec in models.items() for a in ("--model", f"{m}={spec}")]
     args += ["--scenes", ",".join(loaded), "--ensemble", str(ensemble), "--out", str(out)]
     args += (["--frames", str(frames)] if frames else []) + (["--seed", str(seed)] if seed else [])

@@ -10,7 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from nnsph.cli.common import check_out_dir, check_out_file, run_folder
+from nnsph.cli.common import EXIT_FAILED, check_out_dir, check_out_file, run_folder
 
 MODEL_HELP = ('Trained model folder (or model.pt); presets: "oracle" replays the ground-truth cell forces, '
               '"grid_eos" is the network-free grid-pressure baseline, "thesis" the bundled thesis model 3; '
@@ -128,7 +128,7 @@ def evaluate_command(
     for line in failed:
         console.print(f"[red]failed run, not rated:[/red] {line}", highlight=False)
     if failed:
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FAILED)
 
 
 def print_bench(console: Console, r: dict) -> None:

@@ -26,7 +26,7 @@ from nnsph.io.trajectory import Trajectory, read_trajectory
 from nnsph.pressure.base import PressureModel
 from nnsph.io.atomic import write_json
 from nnsph.pressure.factory import GRID_EOS, ORACLE, THESIS, WCSPH, bundled_model_path, pressure_model
-from nnsph.run import RunResult, simulate, write_run
+from nnsph.run import RunResult, simulate
 from nnsph.scene.config import Scene, scene_from_dict
 from nnsph.scene.seeding import initial_fluid
 from nnsph.sph.params import SPHParams
@@ -101,10 +101,12 @@ def job_scene(scene_toml: str) -> Scene:
 
 
 def simulate_member(scene: Scene, model: PressureModel, member: int, nudge: Nudge, frames: int | None = None,
-                    threads: int | None = None, progress: bool = False, solver_name: str | None = None) -> RunResult:
-    """Run member `member` of `model` (its nudged initial state)."""
+                    threads: int | None = None, progress: bool = False, solver_name: str | None = None,
+                    out_dir: str | None = None) -> RunResult:
+    """Run member `member` of `model` (its nudged initial state); with out_dir, its frames go
+    to DIR/trajectory.h5 as they come (`nnsph.run.simulate`)."""
     return simulate(scene, model, frames=frames, progress=progress, threads=threads, solver_name=solver_name,
-                    initial=nudge.initial_state(scene, member))
+                    initial=nudge.initial_state(scene, member), out_dir=out_dir)
 
 
 def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int, path: Path) -> dict:
@@ -156,8 +158,9 @@ def finished_run(job: RunJob) -> dict | None:
 
 def run_member(job: RunJob, model: PressureModel | None = None, threads: int | None = 1,
                progress: bool = False) -> dict:
-    """Run one member, write DIR/scene.toml, DIR/trajectory.h5 and DIR/run.json (key and info),
-    return its `run_info`; with `job.resume`, a finished run of the same key is reused.
+    """Run one member into DIR (scene.toml, trajectory.h5 written as the run goes), then write
+    DIR/run.json (key and info); return its `run_info`. With `job.resume`, a finished run of
+    the same key is reused.
 
     `model`: a built pressure model to use instead of building `job.model` by the factory;
     `threads`: Numba threads of the run (None: `nnsph.run.simulate`'s choice).
@@ -167,9 +170,8 @@ def run_member(job: RunJob, model: PressureModel | None = None, threads: int | N
     scene = job_scene(job.scene_toml)
     model = model if model is not None else pressure_model(scene, job.model)
     res = simulate_member(scene, model, job.member, job.nudge, job.frames, threads, progress,
-                          solver_name=WCSPH if job.model == WCSPH else None)
-    path = write_run(job.out_dir, scene, res)
-    info = run_info(scene, res, model, job.member, path)
+                          solver_name=WCSPH if job.model == WCSPH else None, out_dir=job.out_dir)
+    info = run_info(scene, res, model, job.member, res.path)
     write_json(Path(job.out_dir) / RUN_RECORD, {"key": job_key(job), "info": info})
     return info
 
