@@ -37,8 +37,9 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
         f"  video {out / 'side_by_side.mp4'} | strip {out / 'strip_pair.png'} | metrics {out / 'metrics.json'} | timing {out / 'timing.md'}",
         f"  pressure-force time per step ({timing['window']}): neural {timing['neural']['overall']:.3f} ms vs WCSPH "
         f"{timing['wcsph']['overall']:.3f} ms = {timing['ratio']:.2f}x (thesis: 3.98x)",
-        f"  front deviation from WCSPH {report['front_deviation']:.1%}; mean compression neural "
-        f"{m['density_error_mean']:.2e} vs WCSPH {r['density_error_mean']:.2e}",
+        (f"  front deviation from WCSPH {report['front_deviation']:.1%}; mean compression neural "
+         f"{m['density_error_mean']:.2e} vs WCSPH {r['density_error_mean']:.2e}" if m["status"] == "ok"
+         else "  the neural run failed and is not rated (its metrics are null)"),
         f"  particles in solids {m['in_solids']}, escaped {m['escaped']}; neural run status: {m['status']}",
     ]
     for line in lines:
