@@ -194,13 +194,12 @@ def _closing_the_gaps(out: Path, metrics: dict) -> list[str]:
     """What the numbers say would close the missed bars."""
     L = ["### What would close the gaps", ""]
     rest = metrics.get(("model3", "resting_fluid")) or next((v for (m, s), v in metrics.items() if s == "resting_fluid"), None)
-    dam = metrics.get(("model3", "dam_break")) or next((v for (m, s), v in metrics.items() if s == "dam_break"), None)
-    if rest and dam:
-        wc_rest, peak = scalar(rest, "reference", "rest_speed"), scalar(dam, "reference", "peak_mean_speed")
-        if wc_rest is not None and peak:
-            L.append(f"- The rest-speed bar, 1% of the dam break's peak mean speed ({fmt(0.01 * peak)} cells/s), is "
-                     f"below WCSPH's own rest speed ({fmt(wc_rest)}): a model has to be calmer than the reference "
-                     "solver, which the network-free grid-pressure baseline is (`docs/ablation/grid_pressure.md`).")
+    if rest:
+        wc_rest = scalar(rest, "reference", "rest_speed")
+        if wc_rest is not None:
+            L.append(f"- WCSPH's own resting-pool rest speed is {fmt(wc_rest)} cells/s: the settled-speed bar is relative "
+                     "to it (`late_speed` at most 2x WCSPH's + 0.05 cells/s, `docs/quality_bars.md`), not a fixed "
+                     "fraction of the dam break's peak speed, which WCSPH itself missed.")
     for m in MODELS:
         best = _best_test_epoch(out / "models" / m)
         if best and best[0] < 0.9 * best[3]:
