@@ -2,8 +2,15 @@
 injected (`nnsph.pressure.base.PressureModel`).
 
 A step is: neighbour search -> pressure model (density, pressure, pressure force) ->
-artificial viscosity -> semi-implicit Euler with collision enforcement -> health checks.
+viscosity -> semi-implicit Euler with collision enforcement -> health checks.
 WCSPH and every learned model run this same step; a comparison differs only in the model.
+
+The viscosity is WCSPH's artificial viscosity (a neighbour pass, `nnsph.sph.forces.viscosity`)
+for WCSPH and for a model step with ``physics.model_viscosity = "sph"``, and otherwise the
+grid viscosity (`nnsph.grid.viscosity`). A step whose pressure model needs no neighbours and
+whose viscosity is the grid's runs no neighbour search at all: the fluid then stays in its
+initial order, and walls enter only through the flag grid (the pressure model's, the
+viscosity's no-slip ghosts and the collision enforcement).
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nnsph.grid.viscosity import GridViscosity, monaghan_kinematic_viscosity
 from nnsph.pressure.base import Forces, PressureModel
 from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.scene.config import Scene
@@ -50,6 +58,7 @@ class Simulation:
     solid: np.ndarray        # [nx, ny] bool
     nbrs: Neighbours
     forces: Forces
+    grid_viscosity: GridViscosity | None = None  # None: WCSPH's artificial viscosity
     t: float = 0.0
     step_count: int = 0
     n_clipped: int = 0
@@ -85,6 +94,11 @@ class Simulation:
     def a_visc(self) -> np.ndarray:
         return self.forces.a_visc
 
+    @property
+    def searches_neighbours(self) -> bool:
+        """Whether a step runs the neighbour search (for the pressure model or the viscosity)."""
+        return self.pressure_model.needs_neighbours or self.grid_viscosity is None
+
     # ------------------------------------------------------------------ step
     def neighbour_search(self) -> None:
         """Counting-sort the fluid into search cells and permute the state arrays to match."""
@@ -103,6 +117,9 @@ class Simulation:
         with self.timers.section("pressure_model"):  # the whole call, for Timers(only=...) runs
             model(self.x, self.v, P, out, nb if model.needs_neighbours else None, self.timers)
         if model.fuses_viscosity:
+            return
+        if self.grid_viscosity is not None:
+            self.grid_viscosity(self.x, self.v, out.a_visc, self.timers)
             return
         with self.timers.section("viscosity"):
             viscosity(self.x, self.v, out.rho, nb.cell_start, nb.xb, nb.cell_start_b, nb.inv,
@@ -153,9 +170,11 @@ class Simulation:
                                   f"(first: particle {int(self.ids[first])})", self.step_count, "escaped")
 
     def prepare(self) -> None:
-        """Neighbour search and forces for the current state (what a recorded frame shows)."""
-        with self.timers.section("neighbours"):
-            self.neighbour_search()
+        """Neighbour search (where the step needs one) and forces for the current state (what a
+        recorded frame shows)."""
+        if self.searches_neighbours:
+            with self.timers.section("neighbours"):
+                self.neighbour_search()
         self.compute_forces()
 
     def step(self) -> None:
@@ -174,14 +193,20 @@ class Simulation:
 def make_simulation(scene: Scene, pressure_model: PressureModel | None = None,
                     x0: np.ndarray | None = None, v0: np.ndarray | None = None,
                     timers: Timers | None = None, params: SPHParams | None = None) -> Simulation:
-    """Build a ready-to-step simulation (WCSPH pressure unless another model is given)."""
+    """Build a ready-to-step simulation (WCSPH pressure unless another model is given; the
+    viscosity as the module docstring says)."""
     P = params or SPHParams.from_scene(scene)
+    pressure_model = pressure_model or WCSPHPressure()
     x, v = initial_fluid(scene) if x0 is None else (np.array(x0, np.float64), np.array(v0, np.float64))
     solid = scene.solid_mask()
     n = len(x)
     nbrs = Neighbours.build(boundary_particles(solid, P.dx), P.width, P.height, P.h, n)
+    grid_visc = None
+    if not pressure_model.needs_neighbours and scene.physics.model_viscosity == "grid":
+        grid_visc = GridViscosity(solid, P.dx, P.h, P.m, monaghan_kinematic_viscosity(P.alpha, P.h, P.c0), P.no_slip)
     return Simulation(
-        scene=scene, params=P, pressure_model=pressure_model or WCSPHPressure(), x=x, v=v,
+        scene=scene, params=P, pressure_model=pressure_model, x=x, v=v,
         ids=np.arange(n, dtype=np.int64), solid=solid, nbrs=nbrs, forces=Forces.empty(n), timers=timers or Timers(),
+        grid_viscosity=grid_visc,
         _x2=np.empty((n, 2)), _v2=np.empty((n, 2)), _ids2=np.empty(n, np.int64), _clipped=np.zeros(n, np.int8),
     )

@@ -50,6 +50,9 @@ def compare_command(
     resume: Annotated[bool, typer.Option("--resume", help="Reuse member runs finished in OUT/runs with the same "
                                          "scene, model file, member, nudge and frames.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
+    viscosity: Annotated[Optional[str], typer.Option("--viscosity", help="grid | sph: the viscosity of the model "
+                                                     "runs (scene key physics.model_viscosity; default: each "
+                                                     "scene's, normally grid). WCSPH always runs its own.")] = None,
 ) -> None:
     """Every model on every scene as K-member ensembles against one WCSPH ensemble per scene:
     OUT/comparison.md and .json (medians with spread, pass/fail per bar), OUT/strips_<scene>.png."""
@@ -64,10 +67,14 @@ def compare_command(
     if not model:
         _fail(console, "give at least one --model NAME=PATH")
     models = parse_models(console, model)
+    if viscosity not in (None, "grid", "sph"):
+        _fail(console, f"--viscosity must be grid or sph, got {viscosity!r}")
+    overrides = ([f"time.frames={frames}"] if frames else []) + \
+        ([f"physics.model_viscosity={viscosity}"] if viscosity else [])
     loaded = {}
     for name in [s.strip() for s in scenes.split(",") if s.strip()]:
         try:
-            sc = load_scene(name, [f"time.frames={frames}"] if frames else [])
+            sc = load_scene(name, overrides)
         except SceneError as err:
             _fail(console, str(err))
         loaded[sc.name] = sc
@@ -82,6 +89,7 @@ def compare_command(
     args = [a for m, spec in models.items() for a in ("--model", f"{m}={spec}")]
     args += ["--scenes", ",".join(loaded), "--ensemble", str(ensemble), "--out", str(out)]
     args += (["--frames", str(frames)] if frames else []) + (["--seed", str(seed)] if seed else [])
+    args += ["--viscosity", viscosity] if viscosity else []
     command = "nnsph compare " + " ".join(shlex.quote(a) for a in args)
     try:
         result = compare(models, loaded, out, ensemble=ensemble, frames=frames, nudge=Nudge(seed=seed),

@@ -100,6 +100,9 @@ class Physics(_Strict):
     viscosity: Number = Field(0.08, ge=0.0, le=10.0, description="artificial viscosity alpha")
     kernel: Literal["cubic_spline"] = "cubic_spline"
     boundary: Literal["no_slip", "free_slip"] = Field("no_slip", description="viscosity against wall particles or not")
+    model_viscosity: Literal["grid", "sph"] = Field(
+        "grid", description="viscosity of a learned/grid model step: grid (neighbour-free) or sph (WCSPH's); "
+                            "WCSPH always uses its own")
 
     @field_validator("gravity")
     @classmethod

@@ -1,0 +1,184 @@
+"""Viscosity on the grid: the neighbour-free replacement of Monaghan's artificial viscosity
+(thesis 8.1: "a third grid would have to be introduced for velocities").
+
+Per step, with the bilinear (area) weights w_ic of particle i on cell centre c (thesis 4.1.4,
+the transfer of the pressure force; sum_c w_ic = 1):
+
+1. mass and momentum grids M_c = sum_i m w_ic, P_c = sum_i m w_ic v_i; grid velocity
+   u_c = P_c / M_c (0 in empty cells);
+2. viscous cell force, a mass-weighted flux Laplacian over the four face neighbours d:
+
+       F_c = (nu / h^2) sum_d mu_cd (u_d - u_c),   mu_cd = 2 M_c M_d / (M_c + M_d)
+
+   mu_cd = mu_dc, so every flux leaves one cell and enters the other: sum_c F_c = 0 (momentum
+   conserved), and sum_c u_c . F_c = -(nu / 2h^2) sum_{c,d} mu_cd |u_d - u_c|^2 <= 0 (it only
+   dissipates). The harmonic mean vanishes with either mass, so an empty cell (air) couples to
+   nothing (a free surface is stress-free), and mu_cd / M_c <= 2 keeps the acceleration of a
+   nearly empty cell bounded;
+3. no-slip walls (`no_slip`): a solid neighbour d (flag grid) is a ghost cell at rest,
+   u_d = 0 with mu_cd = M_c; free slip: no flux to solid cells. A solid cell itself gets no
+   force (the share near-wall particles put there stays unforced); both only dissipate;
+4. back to the particles by mass share, a_i = sum_c w_ic F_c / M_c. Then
+   sum_i m a_i = sum_c F_c and sum_i m v_i . a_i = sum_c u_c . F_c: the particle momentum and
+   kinetic energy change exactly as the grid's.
+
+nu: the kinematic viscosity of Monaghan's artificial viscosity, alpha h c0 / 8 in 2D
+(Monaghan 2005, Rep. Prog. Phys. 68, 1703, sec. 6.2). Explicit stability: a cell's rate is at
+most 8 nu / h^2, so dt nu / h^2 <= 1/4; with dt = cfl h / c0 this is alpha cfl / 8 (0.004 for
+alpha = 0.08, cfl = 0.4).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from nnsph.grid.transfer import _bilinear, sum_private
+from nnsph.util.timers import OFF, Timers
+
+
+def monaghan_kinematic_viscosity(alpha: float, h: float, c0: float) -> float:
+    """nu = alpha h c0 / 8 [length^2 / s]: the shear viscosity of Monaghan's artificial viscosity
+    in 2D (Monaghan 2005, sec. 6.2)."""
+    return alpha * h * c0 / 8.0
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def splat_mass_momentum(x, v, m, dx, out, scratch):
+    """out (nx, ny, 3) = sum_i w_ic (m, m v_x, m v_y): mass and momentum grids from the
+    bilinear weights of x [n, 2] (cell centres as nodes, `_bilinear`), v [n, 2]; private grid
+    per thread, then a reduction; scratch [nchunks, >= 3 nx ny]."""
+    nx, ny = out.shape[0], out.shape[1]
+    n = x.shape[0]
+    size = 3 * nx * ny
+    nchunks = scratch.shape[0]
+    out_flat = out.reshape(size)
+    for t in prange(nchunks):
+        buf = scratch[t] if nchunks > 1 else out_flat
+        for c in range(size):
+            buf[c] = 0.0
+        for p in range(t * n // nchunks, (t + 1) * n // nchunks):
+            i0, j0, fx, fy = _bilinear(x[p, 0], x[p, 1], dx, nx, ny)
+            mx = m * v[p, 0]
+            my = m * v[p, 1]
+            c00 = 3 * (i0 * ny + j0)
+            c10 = c00 + 3 * ny
+            w00 = (1.0 - fx) * (1.0 - fy)
+            w01 = (1.0 - fx) * fy
+            w10 = fx * (1.0 - fy)
+            w11 = fx * fy
+            buf[c00] += w00 * m
+            buf[c00 + 1] += w00 * mx
+            buf[c00 + 2] += w00 * my
+            buf[c00 + 3] += w01 * m
+            buf[c00 + 4] += w01 * mx
+            buf[c00 + 5] += w01 * my
+            buf[c10] += w10 * m
+            buf[c10 + 1] += w10 * mx
+            buf[c10 + 2] += w10 * my
+            buf[c10 + 3] += w11 * m
+            buf[c10 + 4] += w11 * mx
+            buf[c10 + 5] += w11 * my
+    if nchunks > 1:
+        sum_private(scratch[:, :size], out_flat)
+
+
+@njit(inline="always", fastmath=True, cache=True)
+def _velocity(mp, i, j):
+    mass = mp[i, j, 0]
+    if mass > 0.0:
+        return mp[i, j, 1] / mass, mp[i, j, 2] / mass
+    return 0.0, 0.0
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def viscous_cell_acceleration(mp, solid, k, no_slip, acc):
+    """acc (nx, ny, 2) = F_c / M_c [length / s^2] of the module docstring's step 2-3, from the
+    mass and momentum grids mp (nx, ny, 3); solid (nx, ny) bool flag grid; k = nu / h^2 [1 / s].
+    No flux crosses the grid's edge (a scene's grid ends in wall cells). Zero in empty and solid cells."""
+    nx, ny = solid.shape
+    for i in prange(nx):
+        for j in range(ny):
+            mc = mp[i, j, 0]
+            ax = 0.0
+            ay = 0.0
+            if mc > 0.0 and not solid[i, j]:
+                ux, uy = _velocity(mp, i, j)
+                for e in range(4):
+                    a = i + (1 if e == 0 else (-1 if e == 1 else 0))
+                    b = j + (1 if e == 2 else (-1 if e == 3 else 0))
+                    if a < 0 or a >= nx or b < 0 or b >= ny:
+                        continue
+                    if solid[a, b]:
+                        if no_slip:  # ghost at rest, mu = M_c: mu / M_c = 1
+                            ax -= ux
+                            ay -= uy
+                        continue
+                    md = mp[a, b, 0]
+                    if md > 0.0:
+                        vx, vy = _velocity(mp, a, b)
+                        r = 2.0 * md / (mc + md)  # mu_cd / M_c
+                        ax += r * (vx - ux)
+                        ay += r * (vy - uy)
+            acc[i, j, 0] = k * ax
+            acc[i, j, 1] = k * ay
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def interpolate_acceleration(acc, dx, x, a_out):
+    """a_out [n, 2] = sum_c w_ic acc_c: the mass-share transfer back to the particles x [n, 2]
+    (bilinear, as `splat_mass_momentum`); acc (nx, ny, 2)."""
+    nx, ny = acc.shape[0], acc.shape[1]
+    for p in prange(x.shape[0]):
+        i0, j0, fx, fy = _bilinear(x[p, 0], x[p, 1], dx, nx, ny)
+        for d in range(2):
+            a_out[p, d] = (1.0 - fx) * ((1.0 - fy) * acc[i0, j0, d] + fy * acc[i0, j0 + 1, d]) + fx * (
+                (1.0 - fy) * acc[i0 + 1, j0, d] + fy * acc[i0 + 1, j0 + 1, d])
+
+
+@njit(cache=True)
+def grid_viscosity(x, v, m, dx, k, solid, no_slip, mp, acc, scratch, a_out):
+    """Steps 1-4 of the module docstring in one call: viscous acceleration a_out [n, 2]
+    [length / s^2] of particles x, v [n, 2] of mass m; k = nu / h^2; buffers mp (nx, ny, 3),
+    acc (nx, ny, 2), scratch [threads, >= 3 nx ny]."""
+    splat_mass_momentum(x, v, m, dx, mp, scratch)
+    viscous_cell_acceleration(mp, solid, k, no_slip, acc)
+    interpolate_acceleration(acc, dx, x, a_out)
+
+
+class GridViscosity:
+    """The grid viscosity of one run: buffers for the scene's grid, nu from the scene's alpha
+    and c0 (`monaghan_kinematic_viscosity`), no-slip from its boundary setting.
+
+    Call ``visc(x, v, a_out, timers)``: viscous acceleration a_out [n, 2] [length / s^2] of the
+    fluid x, v [n, 2]. Timer section: "viscosity". Needs no neighbour data.
+    """
+
+    name = "grid"
+
+    def __init__(self, solid: np.ndarray, dx: float, h: float, m: float, nu: float, no_slip: bool):
+        nx, ny = solid.shape
+        self.solid = np.ascontiguousarray(solid, dtype=np.bool_)
+        self.dx, self.m, self.nu, self.no_slip = float(dx), float(m), float(nu), bool(no_slip)
+        self.k = self.nu / (h * h)
+        self.mp = np.zeros((nx, ny, 3))
+        self.acc = np.zeros((nx, ny, 2))
+        self._scratch = np.empty((numba.config.NUMBA_NUM_THREADS, 3 * nx * ny))
+
+    def __call__(self, x: np.ndarray, v: np.ndarray, a_out: np.ndarray, timers: Timers = OFF) -> None:
+        with timers.section("viscosity"):
+            grid_viscosity(x, v, self.m, self.dx, self.k, self.solid, self.no_slip, self.mp, self.acc,
+                           self._scratch[: numba.get_num_threads()], a_out)
+
+    def stability_number(self, dt: float) -> float:
+        """dt nu / h^2: explicit diffusion is stable for <= 1/4 (a cell's rate is at most 8 nu / h^2)."""
+        return dt * self.k
+
+
+def shear_decay_rate(nu: float, width: float) -> float:
+    """Decay rate nu (pi / width)^2 [1 / s] of the first mode u_x = U sin(pi y / width) of a
+    channel flow between walls at rest a distance `width` apart (du/dt = nu d^2u/dy^2)."""
+    return nu * (math.pi / width) ** 2
