@@ -11,9 +11,11 @@ energy-consistent gradient. Per step, for the fluid in the simulation's order:
    -dE/dx_i for the grid energy E = sum_c dx^2 psi(rho_c), psi' = phi (`grid_energy`): no
    force can pump energy into the fluid, which the per-cell regressions do.
 
-out.rho, out.p get the interpolated density (in rho0 units) and pressure. The walls enter as
-the density of the static boundary particles (`nnsph.sph.boundary.boundary_particles`),
-splatted once per scene: the model reads no neighbour data.
+out.rho, out.p get the interpolated density (in rho0 units) and pressure. The walls enter
+through the flag grid only: every solid cell within the kernel support of a fluid cell holds
+one wall mass m_b at its centre (`nnsph.sph.boundary.boundary_particles` of the solid mask),
+splatted once per scene into rho_b, so a wall cell reads as fluid at rest density and the wall
+pressure is the EOS of that density; the model reads no neighbour data.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The per-cell neural pressure force (thesis 4.4, 4.4.1): grids -> 18 features -> MLP -> forces.
 
 A `PressureModel` plugged into the shared step (`nnsph.simulation`), which also does the
-collision enforcement of 4.4.1 and, as `fuses_viscosity` is False, the WCSPH artificial
-viscosity from the density filled in here (thesis 8.1: viscosity stays WCSPH).
+collision enforcement of 4.4.1 and the viscosity: the grid viscosity of thesis 8.1
+(`nnsph.grid.viscosity`, no neighbour search) or, with ``physics.model_viscosity = "sph"``,
+WCSPH's artificial viscosity from the density filled in here.
 
 Per step, for the fluid in the simulation's (sorted) order, without neighbour lists:
 

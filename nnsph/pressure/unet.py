@@ -85,3 +85,20 @@ class CNNPressure(GridModel):
             f_grid = self.cell_forces(self.inp)
         with t.section("interpolation"):
             grid_to_particles(f_grid, self.dx, x, out.f)
+
+
+def untrained_cnn(scene: Scene, P: SPHParams, width: int = 8, levels: int = 3) -> CNNPressure:
+    """A `CNNPressure` with an untrained U-Net of the default architecture (`CNNConfig`'s width
+    and levels; its zeroed head predicts zero forces) fitted to `scene`: the cost of the
+    whole-field model's step without a trained model file."""
+    from pathlib import Path
+
+    from nnsph.models.unet import UNet
+
+    spec = {"cell_size": scene.dx, "kernel": "cubic_spline", "support": SUPPORT * scene.h, "rest_density": P.rho0,
+            "gamma": P.gamma, "feature_order": list(CHANNELS), "p0": P.B}
+    net = UNet(len(CHANNELS), 2, width, levels).eval().requires_grad_(False)
+    meta = {"architecture": net.spec(), "feature_spec": spec}
+    model = LoadedModel(net=net, meta=meta, path=Path("<untrained U-Net>"),
+                        input_divisors=torch.ones(len(CHANNELS)), force_max=1.0)
+    return CNNPressure(scene, P, model)
