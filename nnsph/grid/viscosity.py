@@ -154,8 +154,12 @@ class GridViscosity:
     and c0 (`monaghan_kinematic_viscosity`), no-slip from its boundary setting.
 
     Call ``visc(x, v, a_out, timers)``: viscous acceleration a_out [n, 2] [length / s^2] of the
-    fluid x, v [n, 2]. Timer section: "viscosity". Needs no neighbour data.
+    fluid x, v [n, 2]. Timer sections: "viscosity" (the whole call), and within it, when timed,
+    "velocity_grid" (step 1), "viscous_forces" (2-3), "viscosity_interpolation" (4); otherwise
+    the steps run as one compiled call. Needs no neighbour data.
     """
+
+    SECTIONS = ("velocity_grid", "viscous_forces", "viscosity_interpolation")
 
     name = "grid"
 
@@ -169,9 +173,18 @@ class GridViscosity:
         self._scratch = np.empty((numba.config.NUMBA_NUM_THREADS, 3 * nx * ny))
 
     def __call__(self, x: np.ndarray, v: np.ndarray, a_out: np.ndarray, timers: Timers = OFF) -> None:
+        scratch = self._scratch[: numba.get_num_threads()]
         with timers.section("viscosity"):
-            grid_viscosity(x, v, self.m, self.dx, self.k, self.solid, self.no_slip, self.mp, self.acc,
-                           self._scratch[: numba.get_num_threads()], a_out)
+            if not any(timers.wants(name) for name in self.SECTIONS):
+                grid_viscosity(x, v, self.m, self.dx, self.k, self.solid, self.no_slip, self.mp, self.acc, scratch,
+                               a_out)
+                return
+            with timers.section("velocity_grid"):
+                splat_mass_momentum(x, v, self.m, self.dx, self.mp, scratch)
+            with timers.section("viscous_forces"):
+                viscous_cell_acceleration(self.mp, self.solid, self.k, self.no_slip, self.acc)
+            with timers.section("viscosity_interpolation"):
+                interpolate_acceleration(self.acc, self.dx, x, a_out)
 
     def stability_number(self, dt: float) -> float:
         """dt nu / h^2: explicit diffusion is stable for <= 1/4 (a cell's rate is at most 8 nu / h^2)."""
