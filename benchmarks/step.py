@@ -247,7 +247,7 @@ def main() -> None:
             print(f"{scene.name} n={row['n_fluid']} grid={scene.shape[0]}x{scene.shape[1]} {threads}T", flush=True)
             for kind, r in res.items():
                 ratio = f"{r['whole_ms'] / wc:.2f}x WCSPH" if wc and r["whole_ms"] else ""
-                top = sorted(((v, k) for k, v in r["ops_ms"].items() if k != "pressure_model"), reverse=True)[:6]
+                top = sorted(((v, k) for k, v in r["ops_ms"].items() if k not in ("pressure_model", "step")), reverse=True)[:6]
                 mem = memory.get(kind, {})
                 mem_s = f"peak {mem['peak_mb']:.0f} MB (imports {mem['baseline_mb']:.0f})" if "peak_mb" in mem else \
                     (mem.get("error", "") if mem else "")

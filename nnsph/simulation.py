@@ -178,10 +178,11 @@ class Simulation:
         self.compute_forces()
 
     def step(self) -> None:
-        """Advance one time step dt (prepare, then integrate, then check)."""
-        self.prepare()
-        self.integrate()
-        self.check()
+        """Advance one time step dt (prepare, then integrate, then check); timer section "step"."""
+        with self.timers.section("step"):
+            self.prepare()
+            self.integrate()
+            self.check()
 
     # ------------------------------------------------------------------ output order
     def unsorted(self, a: np.ndarray, out: np.ndarray) -> np.ndarray:

@@ -157,6 +157,10 @@ def print_bench(console: Console, r: dict) -> None:
     console.print(f"pressure-force part {r['solver']} / WCSPH = [bold]{ratio}[/bold] (thesis {th['ratio']:.2f}x); "
                   f"backend {r['backend']}{active}; {r['steps']['wcsph']} / {r['steps']['neural']} steps timed"
                   + (f" ({window})" if window else ""), highlight=False)
+    ws = r.get("whole_step")
+    if ws and ws["ratio"] is not None:
+        console.print(f"whole step (everything but I/O): WCSPH {ws['wcsph']:.4f} ms, {r['solver']} {ws['neural']:.4f} ms "
+                      f"({ws['viscosity']} viscosity) = [bold]{ws['ratio']:.2f}x[/bold]", highlight=False)
     for name, status in r["status"].items():
         if status != "ok":
             console.print(f"[yellow]{name} stopped early:[/yellow] {status}", highlight=False)

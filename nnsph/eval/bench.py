@@ -1,8 +1,12 @@
 """`nnsph bench`: per-operation timings of both solvers in one process, as in Table 6.1. WCSPH runs
 with the pressure force and the viscosity in separate passes so that "pressure forces" holds
 only the pressure part; its neighbour search (shared step, timer "neighbours") is its
-"neighbour data". The neural pressure force needs no neighbour data; the step still searches
-neighbours for the viscosity, reported with it under "viscosity (shared)".
+"neighbour data". The neural pressure force needs no neighbour data, and with the grid
+viscosity (the default of a model step) neither does its step; with
+``physics.model_viscosity = "sph"`` the step searches neighbours for the viscosity, reported
+with it under "viscosity (shared)". Beside the pressure part, "whole_step" times whole steps
+(everything but I/O) of WCSPH as a run does it (pressure and viscosity in one pass) and of the
+model.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ ORACLE_OPS = WCSPH_OPS + (("forces_to_grid", "forces_to_grid"), ("interpolation"
 
 
 WHOLE = frozenset({"neighbours", "pressure_model"})  # timer sections of the whole-call runs
+STEP = frozenset({"step"})  # the whole-step runs
 
 
 def run_steps(scene: Scene) -> int:
@@ -118,7 +123,8 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     loops; docs/benchmarks.md has the figures); the neural step's cost stays flat.
     Returns {"scene", "n_fluid", "grid", "threads", "backend", "clock", "steps", "active_cells_mean",
     "wcsph": {op: ms, "overall"}, "neural": {op: ms, "overall"}, "ops_sum": {"wcsph", "neural"},
-    "shared": {"wcsph": {...}, "neural": {...}}, "ratio" (neural / WCSPH overall), "thesis":
+    "shared": {"wcsph": {...}, "neural": {...}}, "ratio" (neural / WCSPH overall), "whole_step":
+    {"wcsph", "neural", "ratio", "viscosity"} (ms per whole step, the model step's viscosity), "thesis":
     {...}, "status": {...}}. Torch runs on one thread (its spinning pool would otherwise
     compete with Numba's).
     """
@@ -137,7 +143,9 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
         runs = _interleaved_runs(scene, {"wcsph": (WCSPHPressure(fuse=False), None),
                                          "neural": (pressure_model, None),
                                          "wcsph_whole": (WCSPHPressure(fuse=False), WHOLE),
-                                         "neural_whole": (make_pressure_model(scene, model, backend), WHOLE)},
+                                         "neural_whole": (make_pressure_model(scene, model, backend), WHOLE),
+                                         "wcsph_step": (WCSPHPressure(), STEP),
+                                         "neural_step": (make_pressure_model(scene, model, backend), STEP)},
                                  steps, warmup, chunk, clock, whole_run, progress)
     finally:
         torch.set_num_threads(torch_threads)
@@ -149,6 +157,7 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     ops_sum = {"wcsph": sum(wcsph.values()), "neural": sum(neural.values())}
     wcsph["overall"] = wc_whole.get("neighbours", 0.0) + wc_whole.get("pressure_model", 0.0)
     neural["overall"] = nn_whole.get("pressure_model", 0.0)
+    step_wc, step_nn = runs["wcsph_step"][0].get("step", 0.0), runs["neural_step"][0].get("step", 0.0)
     return {
         "scene": scene.name, "n_fluid": n_fluid, "grid": list(scene.shape), "threads": n_threads, "clock": clock,
         "backend": backend if pressure_model.name == "neural" else None, "solver": pressure_model.name,
@@ -161,6 +170,9 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
                               "neighbours_for_viscosity": nn_ms.get("neighbours", 0.0),
                               "integration": nn_ms.get("integration", 0.0)}},
         "ratio": neural["overall"] / wcsph["overall"] if wcsph["overall"] > 0 else None,
+        "whole_step": {"wcsph": step_wc, "neural": step_nn, "ratio": step_nn / step_wc if step_wc > 0 else None,
+                       "viscosity": "sph" if scene.physics.model_viscosity == "sph" or pressure_model.needs_neighbours
+                       else "grid"},
         "thesis": {"wcsph": THESIS_WCSPH, "neural": THESIS_NEURAL, "ratio": THESIS_RATIO},
         "status": {k: v[2] for k, v in runs.items()},
     }
