@@ -13,9 +13,10 @@ from nnsph.grid.viscosity import grid_viscosity, monaghan_kinematic_viscosity, s
 
 def _run(x, v, solid, k, no_slip, m=1.0, dx=1.0):
     nx, ny = solid.shape
-    mp, acc = np.zeros((nx, ny, 3)), np.zeros((nx, ny, 2))
+    mp, u, acc = np.zeros((nx, ny, 3)), np.zeros((nx, ny, 2)), np.zeros((nx, ny, 2))
     a = np.zeros_like(x)
-    grid_viscosity(x, v, m, dx, k, solid, no_slip, mp, acc, np.zeros((1, 3 * nx * ny)), a)
+    grid_viscosity(x, v, m, dx, k, solid, no_slip, mp, u, acc, np.zeros((1, 3 * nx * ny)), np.zeros((1, 4), np.int64),
+                   np.zeros(4, np.int64), a)
     return a, mp, acc
 
 

@@ -115,6 +115,14 @@ def splat_bspline(x, q, dx, out, scratch, order=2):
             bj, b0, b1, b2, b3 = _weights_1d(x[p, 1] * inv - 0.5, order)
             bi = _clamp_base(bi, nx, order)
             bj = _clamp_base(bj, ny, order)
+            if nk == 1 and bi >= 0 and bi + npts <= nx and bj >= 0 and bj + npts <= ny:
+                qp = q2[p, 0]  # the usual case: the whole window inside, no tests per node
+                for a in range(npts):
+                    wa = _pick(a, a0, a1, a2, a3) * qp
+                    row = (bi + a) * ny + bj
+                    for b in range(npts):
+                        buf[row + b] += wa * _pick(b, b0, b1, b2, b3)
+                continue
             for a in range(npts):
                 i = bi + a
                 if i < 0 or i >= nx:

@@ -36,7 +36,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from nnsph.grid.transfer import _bilinear, sum_private
+from nnsph.grid.transfer import _bilinear
 from nnsph.util.timers import OFF, Timers
 
 
@@ -47,19 +47,48 @@ def monaghan_kinematic_viscosity(alpha: float, h: float, c0: float) -> float:
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def splat_mass_momentum(x, v, m, dx, out, scratch):
-    """out (nx, ny, 3) = sum_i w_ic (m, m v_x, m v_y): mass and momentum grids from the
-    bilinear weights of x [n, 2] (cell centres as nodes, `_bilinear`), v [n, 2]; private grid
-    per thread, then a reduction; scratch [nchunks, >= 3 nx ny]."""
+def node_box(x, dx, nx, ny, chunk_box, box):
+    """box int64 [4] = (i_lo, i_hi, j_lo, j_hi), inclusive: the cells that are bilinear nodes of
+    some particle x [n, 2] (the only cells the grid viscosity reads or writes); chunk_box int64
+    [nchunks, 4] scratch, one row per chunk of particles."""
+    n = x.shape[0]
+    nchunks = chunk_box.shape[0]
+    for t in prange(nchunks):
+        ilo, ihi, jlo, jhi = nx, -1, ny, -1
+        for p in range(t * n // nchunks, (t + 1) * n // nchunks):
+            i0, j0, _, _ = _bilinear(x[p, 0], x[p, 1], dx, nx, ny)
+            ilo = min(ilo, i0)
+            ihi = max(ihi, i0 + 1)
+            jlo = min(jlo, j0)
+            jhi = max(jhi, j0 + 1)
+        chunk_box[t, 0] = ilo
+        chunk_box[t, 1] = ihi
+        chunk_box[t, 2] = jlo
+        chunk_box[t, 3] = jhi
+    box[0], box[1], box[2], box[3] = nx, -1, ny, -1
+    for t in range(nchunks):
+        box[0] = min(box[0], chunk_box[t, 0])
+        box[1] = max(box[1], chunk_box[t, 1])
+        box[2] = min(box[2], chunk_box[t, 2])
+        box[3] = max(box[3], chunk_box[t, 3])
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def splat_mass_momentum(x, v, m, dx, box, out, scratch):
+    """out (nx, ny, 3) = sum_i w_ic (m, m v_x, m v_y) inside `box` (`node_box` of x; cells
+    outside it are left alone): mass and momentum grids from the bilinear weights of x [n, 2]
+    (cell centres as nodes, `_bilinear`), v [n, 2]; private grid per thread, then a reduction;
+    scratch [nchunks, >= 3 nx ny]."""
     nx, ny = out.shape[0], out.shape[1]
     n = x.shape[0]
-    size = 3 * nx * ny
     nchunks = scratch.shape[0]
-    out_flat = out.reshape(size)
+    ilo, ihi, jlo, jhi = box[0], box[1], box[2], box[3]
+    out_flat = out.reshape(3 * nx * ny)
     for t in prange(nchunks):
         buf = scratch[t] if nchunks > 1 else out_flat
-        for c in range(size):
-            buf[c] = 0.0
+        for i in range(ilo, ihi + 1):
+            for c in range(3 * (i * ny + jlo), 3 * (i * ny + jhi + 1)):
+                buf[c] = 0.0
         for p in range(t * n // nchunks, (t + 1) * n // nchunks):
             i0, j0, fx, fy = _bilinear(x[p, 0], x[p, 1], dx, nx, ny)
             mx = m * v[p, 0]
@@ -83,46 +112,75 @@ def splat_mass_momentum(x, v, m, dx, out, scratch):
             buf[c10 + 4] += w11 * mx
             buf[c10 + 5] += w11 * my
     if nchunks > 1:
-        sum_private(scratch[:, :size], out_flat)
+        for i in prange(ilo, ihi + 1):
+            for c in range(3 * (i * ny + jlo), 3 * (i * ny + jhi + 1)):
+                acc = 0.0
+                for t in range(nchunks):
+                    acc += scratch[t, c]
+                out_flat[c] = acc
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def grid_velocity(mp, box, u):
+    """u (nx, ny, 2) = P_c / M_c from mp (nx, ny, 3) inside `box`, 0 in empty cells."""
+    for i in prange(box[0], box[1] + 1):
+        for j in range(box[2], box[3] + 1):
+            mass = mp[i, j, 0]
+            if mass > 0.0:
+                inv = 1.0 / mass
+                u[i, j, 0] = mp[i, j, 1] * inv
+                u[i, j, 1] = mp[i, j, 2] * inv
+            else:
+                u[i, j, 0] = 0.0
+                u[i, j, 1] = 0.0
 
 
 @njit(inline="always", fastmath=True, cache=True)
-def _velocity(mp, i, j):
-    mass = mp[i, j, 0]
-    if mass > 0.0:
-        return mp[i, j, 1] / mass, mp[i, j, 2] / mass
+def _flux(mp, u, solid, no_slip, mc, ux, uy, a, b, box):
+    """(mu_cd / M_c) (u_d - u_c) of face neighbour d = (a, b) of a cell of mass mc, velocity
+    (ux, uy); cells outside the grid pass no flux, cells outside `box` are empty."""
+    nx, ny = solid.shape
+    if a < 0 or a >= nx or b < 0 or b >= ny:
+        return 0.0, 0.0
+    if solid[a, b]:
+        if no_slip:  # ghost at rest, mu = M_c
+            return -ux, -uy
+        return 0.0, 0.0
+    if a < box[0] or a > box[1] or b < box[2] or b > box[3]:
+        return 0.0, 0.0
+    md = mp[a, b, 0]
+    if md > 0.0:
+        r = 2.0 * md / (mc + md)  # mu_cd / M_c
+        return r * (u[a, b, 0] - ux), r * (u[a, b, 1] - uy)
     return 0.0, 0.0
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def viscous_cell_acceleration(mp, solid, k, no_slip, acc):
-    """acc (nx, ny, 2) = F_c / M_c [length / s^2] of the module docstring's step 2-3, from the
-    mass and momentum grids mp (nx, ny, 3); solid (nx, ny) bool flag grid; k = nu / h^2 [1 / s].
-    No flux crosses the grid's edge (a scene's grid ends in wall cells). Zero in empty and solid cells."""
-    nx, ny = solid.shape
-    for i in prange(nx):
-        for j in range(ny):
+def viscous_cell_acceleration(mp, u, solid, k, no_slip, box, acc):
+    """acc (nx, ny, 2) = F_c / M_c [length / s^2] of the module docstring's steps 2-3 inside
+    `box`, from the mass and momentum grids mp (nx, ny, 3) and the grid velocity u (nx, ny, 2)
+    (`grid_velocity`); solid (nx, ny) bool flag grid; k = nu / h^2 [1 / s]. No flux crosses the
+    grid's edge (a scene's grid ends in wall cells). Zero in empty and solid cells."""
+    for i in prange(box[0], box[1] + 1):
+        for j in range(box[2], box[3] + 1):
             mc = mp[i, j, 0]
             ax = 0.0
             ay = 0.0
             if mc > 0.0 and not solid[i, j]:
-                ux, uy = _velocity(mp, i, j)
-                for e in range(4):
-                    a = i + (1 if e == 0 else (-1 if e == 1 else 0))
-                    b = j + (1 if e == 2 else (-1 if e == 3 else 0))
-                    if a < 0 or a >= nx or b < 0 or b >= ny:
-                        continue
-                    if solid[a, b]:
-                        if no_slip:  # ghost at rest, mu = M_c: mu / M_c = 1
-                            ax -= ux
-                            ay -= uy
-                        continue
-                    md = mp[a, b, 0]
-                    if md > 0.0:
-                        vx, vy = _velocity(mp, a, b)
-                        r = 2.0 * md / (mc + md)  # mu_cd / M_c
-                        ax += r * (vx - ux)
-                        ay += r * (vy - uy)
+                ux = u[i, j, 0]
+                uy = u[i, j, 1]
+                fx, fy = _flux(mp, u, solid, no_slip, mc, ux, uy, i + 1, j, box)
+                ax += fx
+                ay += fy
+                fx, fy = _flux(mp, u, solid, no_slip, mc, ux, uy, i - 1, j, box)
+                ax += fx
+                ay += fy
+                fx, fy = _flux(mp, u, solid, no_slip, mc, ux, uy, i, j + 1, box)
+                ax += fx
+                ay += fy
+                fx, fy = _flux(mp, u, solid, no_slip, mc, ux, uy, i, j - 1, box)
+                ax += fx
+                ay += fy
             acc[i, j, 0] = k * ax
             acc[i, j, 1] = k * ay
 
@@ -140,12 +198,16 @@ def interpolate_acceleration(acc, dx, x, a_out):
 
 
 @njit(cache=True)
-def grid_viscosity(x, v, m, dx, k, solid, no_slip, mp, acc, scratch, a_out):
+def grid_viscosity(x, v, m, dx, k, solid, no_slip, mp, u, acc, scratch, chunk_box, box, a_out):
     """Steps 1-4 of the module docstring in one call: viscous acceleration a_out [n, 2]
     [length / s^2] of particles x, v [n, 2] of mass m; k = nu / h^2; buffers mp (nx, ny, 3),
-    acc (nx, ny, 2), scratch [threads, >= 3 nx ny]."""
-    splat_mass_momentum(x, v, m, dx, mp, scratch)
-    viscous_cell_acceleration(mp, solid, k, no_slip, acc)
+    u and acc (nx, ny, 2), scratch [threads, >= 3 nx ny], chunk_box int64 [threads, 4], box
+    int64 [4]. Grid passes run over the particles' node box only (`node_box`)."""
+    nx, ny = solid.shape
+    node_box(x, dx, nx, ny, chunk_box, box)
+    splat_mass_momentum(x, v, m, dx, box, mp, scratch)
+    grid_velocity(mp, box, u)
+    viscous_cell_acceleration(mp, u, solid, k, no_slip, box, acc)
     interpolate_acceleration(acc, dx, x, a_out)
 
 
@@ -169,20 +231,26 @@ class GridViscosity:
         self.dx, self.m, self.nu, self.no_slip = float(dx), float(m), float(nu), bool(no_slip)
         self.k = self.nu / (h * h)
         self.mp = np.zeros((nx, ny, 3))
+        self.u = np.zeros((nx, ny, 2))
         self.acc = np.zeros((nx, ny, 2))
         self._scratch = np.empty((numba.config.NUMBA_NUM_THREADS, 3 * nx * ny))
+        self._chunk_box = np.zeros((numba.config.NUMBA_NUM_THREADS, 4), dtype=np.int64)
+        self.box = np.zeros(4, dtype=np.int64)
 
     def __call__(self, x: np.ndarray, v: np.ndarray, a_out: np.ndarray, timers: Timers = OFF) -> None:
-        scratch = self._scratch[: numba.get_num_threads()]
+        nt = numba.get_num_threads()
+        scratch, chunk_box = self._scratch[:nt], self._chunk_box[:nt]
         with timers.section("viscosity"):
             if not any(timers.wants(name) for name in self.SECTIONS):
-                grid_viscosity(x, v, self.m, self.dx, self.k, self.solid, self.no_slip, self.mp, self.acc, scratch,
-                               a_out)
+                grid_viscosity(x, v, self.m, self.dx, self.k, self.solid, self.no_slip, self.mp, self.u, self.acc,
+                               scratch, chunk_box, self.box, a_out)
                 return
             with timers.section("velocity_grid"):
-                splat_mass_momentum(x, v, self.m, self.dx, self.mp, scratch)
+                node_box(x, self.dx, self.solid.shape[0], self.solid.shape[1], chunk_box, self.box)
+                splat_mass_momentum(x, v, self.m, self.dx, self.box, self.mp, scratch)
             with timers.section("viscous_forces"):
-                viscous_cell_acceleration(self.mp, self.solid, self.k, self.no_slip, self.acc)
+                grid_velocity(self.mp, self.box, self.u)
+                viscous_cell_acceleration(self.mp, self.u, self.solid, self.k, self.no_slip, self.box, self.acc)
             with timers.section("viscosity_interpolation"):
                 interpolate_acceleration(self.acc, self.dx, x, a_out)
 

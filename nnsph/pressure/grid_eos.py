@@ -23,7 +23,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from nnsph.grid.bspline import grad_interp_bspline, interp_bspline, splat_bspline
+import numba
+
+from nnsph.grid.bspline import _clamp_base, _dweights_1d, _pick, _weights_1d, splat_bspline
 from nnsph.pressure.base import PressureModel
 from nnsph.scene.config import Scene
 from nnsph.sph.boundary import boundary_particles
@@ -43,9 +45,57 @@ def eos_on_grid(rho, rho_rest, B, gamma, rho_scale, p, phi):
     for i in prange(nx):
         for j in range(ny):
             r = rho[i, j] / rho_rest
-            pp = max(B * ((r**ig if integral else r**gamma) - 1.0), 0.0)
+            if r <= 1.0:  # clamped: most cells (air, the fluid's rarefied rim) cost one test
+                p[i, j] = 0.0
+                phi[i, j] = 0.0
+                continue
+            pp = B * ((r**ig if integral else r**gamma) - 1.0)
             p[i, j] = pp
-            phi[i, j] = pp / (rho[i, j] * rho_scale) if pp > 0.0 else 0.0
+            phi[i, j] = pp / (rho[i, j] * rho_scale)
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def grid_to_particles_eos(rho, p, phi, dx, x, m, rho_scale, f_out, rho_out, p_out):
+    """Step 3 in one pass over the particles x [n, 2], with the cubic B-spline weights and their
+    gradients evaluated once per particle: f_out [n, 2] = -m sum_c phi_c grad w_c(x), rho_out [n]
+    = rho_scale sum_c w_c rho_c (rho0 units), p_out [n] = sum_c w_c p_c; grids (nx, ny). Nodes
+    outside the grid are dropped (as `nnsph.grid.bspline`)."""
+    nx, ny = rho.shape
+    inv = 1.0 / dx
+    for q in prange(x.shape[0]):
+        u = x[q, 0] * inv - 0.5
+        v = x[q, 1] * inv - 0.5
+        bi, a0, a1, a2, a3 = _weights_1d(u, ORDER)
+        bj, b0, b1, b2, b3 = _weights_1d(v, ORDER)
+        _, da0, da1, da2, da3 = _dweights_1d(u, ORDER)
+        _, db0, db1, db2, db3 = _dweights_1d(v, ORDER)
+        bi = _clamp_base(bi, nx, ORDER)
+        bj = _clamp_base(bj, ny, ORDER)
+        gx = 0.0
+        gy = 0.0
+        sr = 0.0
+        sp = 0.0
+        for a in range(ORDER + 1):
+            i = bi + a
+            if i < 0 or i >= nx:
+                continue
+            wa = _pick(a, a0, a1, a2, a3)
+            dwa = _pick(a, da0, da1, da2, da3)
+            for b in range(ORDER + 1):
+                j = bj + b
+                if j < 0 or j >= ny:
+                    continue
+                wb = _pick(b, b0, b1, b2, b3)
+                f = phi[i, j]
+                gx += f * dwa * wb
+                gy += f * wa * _pick(b, db0, db1, db2, db3)
+                w = wa * wb
+                sr += w * rho[i, j]
+                sp += w * p[i, j]
+        f_out[q, 0] = -m * gx * inv
+        f_out[q, 1] = -m * gy * inv
+        rho_out[q] = sr * rho_scale
+        p_out[q] = sp
 
 
 def grid_energy(rho: np.ndarray, rho_rest: float, B: float, gamma: float, rho_scale: float, dx: float) -> float:
@@ -67,27 +117,25 @@ class GridEOSPressure(PressureModel):
         self.shape = scene.shape
         self.rho_rest = P.m / self.dx**2
         self.rho_scale = P.rho0 / self.rho_rest  # grid density -> SPH density units
-        self.scratch = np.empty((1, self.shape[0] * self.shape[1]))
+        self._scratch = np.empty((numba.config.NUMBA_NUM_THREADS, self.shape[0] * self.shape[1]))
         self.rho = np.zeros(self.shape)
         self.p = np.zeros(self.shape)
         self.phi = np.zeros(self.shape)
         self.rho_b = self._boundary(boundary_particles(scene.solid_mask(), P.dx))
         self.q = np.empty(0)
-        self.grad = np.empty((0, 2))
         self.notes: list[str] = []
 
     def _boundary(self, xb: np.ndarray) -> np.ndarray:
         rho_b = np.zeros(self.shape)
         if len(xb):
-            splat_bspline(xb, np.full(len(xb), self.P.mb / self.dx**2), self.dx, rho_b, self.scratch, ORDER)
+            splat_bspline(xb, np.full(len(xb), self.P.mb / self.dx**2), self.dx, rho_b, self._scratch[:1], ORDER)
         return rho_b
 
     def density_grid(self, x: np.ndarray) -> np.ndarray:
         """rho (nx, ny) [mass / length^2] of fluid x [n, 2] and the boundary particles (splatted once)."""
         if self.q.shape[0] != x.shape[0]:
             self.q = np.full(x.shape[0], self.P.m / self.dx**2)
-            self.grad = np.empty((x.shape[0], 2))
-        splat_bspline(x, self.q, self.dx, self.rho, self.scratch, ORDER)
+        splat_bspline(x, self.q, self.dx, self.rho, self._scratch[: numba.get_num_threads()], ORDER)
         self.rho += self.rho_b
         return self.rho
 
@@ -102,8 +150,4 @@ class GridEOSPressure(PressureModel):
     def forces(self, x, rho, rho_out, p_out, f_out):
         """Step 3 from the grids rho, self.p and self.phi: f_out = -m sum_c phi_c grad w_c(x), and the
         interpolated density (rho0 units) and pressure at x [n, 2]."""
-        grad_interp_bspline(self.phi, self.dx, x, self.grad, ORDER)
-        np.multiply(self.grad, -self.P.m, out=f_out)
-        interp_bspline(rho, self.dx, x, rho_out, ORDER)
-        rho_out *= self.rho_scale
-        interp_bspline(self.p, self.dx, x, p_out, ORDER)
+        grid_to_particles_eos(rho, self.p, self.phi, self.dx, x, self.P.m, self.rho_scale, f_out, rho_out, p_out)
