@@ -9,7 +9,7 @@ A model step is neighbour-free: grid viscosity (`nnsph.grid.viscosity`), walls f
 grid, no neighbour search. The U-Net is an untrained one of the default architecture
 (`nnsph.pressure.unet.untrained_cnn`): its cost does not depend on the weights.
 
-Per size and thread count the solvers advance in interleaved turns (so that a load shared with
+Per size and thread count (the thesis scene at 1 thread only, as its runs use) the solvers advance in interleaved turns (so that a load shared with
 other jobs hits them alike) in two copies each: one untimed inside (the whole step, timed per
 turn around `Simulation.step`, fused paths on) and one with a timer per operation (the
 breakdown; a model's fused path is then off). The thesis scene is timed over its whole run
@@ -230,6 +230,8 @@ def main() -> None:
         kinds = [k for k in solvers if not (k == "unet" and size == "1000000")]  # its activations: several GB
         memory = {} if a.no_memory else {k: peak_memory(size, k) for k in kinds}
         for threads in (int(t) for t in a.threads.split(",")):
+            if size == "thesis" and threads > 1:
+                continue  # a run of < 3000 particles uses one thread (`nnsph.run.set_threads`)
             if size == "thesis":
                 total = run_steps(scene) - a.warmup
                 res = time_solvers(scene, [k for k in kinds if k != "unet"], threads, total, 20, a.warmup, True)
