@@ -130,12 +130,17 @@ def test_a_nan_weight_model_fails_evaluate(model_dir, scene_file, tmp_path):
 
 
 def test_bench_table_and_json(model_dir, tmp_path):
-    res = bench(tiny_scene(), model_dir, steps=5, warmup=2, threads=1)
+    # WCSPH's viscosity in the model step: its wall term brakes the falling column at the floor, so
+    # the bottom rows compress (and cells turn active) within these few steps
+    res = bench(tiny_scene(model_viscosity="sph"), model_dir, steps=5, warmup=2, threads=1)
     assert set(res["wcsph"]) == {label for label, _ in WCSPH_OPS} | {"overall"}
     assert set(res["neural"]) == {label for label, _ in NEURAL_OPS} | {"overall"}
     assert all(v > 0 for v in res["wcsph"].values()) and all(v > 0 for v in res["neural"].values())
     assert res["ratio"] == pytest.approx(res["neural"]["overall"] / res["wcsph"]["overall"])
     assert res["shared"]["neural"]["viscosity"] > 0 and res["shared"]["neural"]["neighbours_for_viscosity"] > 0
+    ws = res["whole_step"]
+    assert ws["viscosity"] == "sph" and ws["wcsph"] > 0 and ws["neural"] > 0
+    assert ws["ratio"] == pytest.approx(ws["neural"] / ws["wcsph"])
     assert res["steps"] == {"wcsph": 5, "neural": 5} and res["active_cells_mean"] > 0
     assert res["window"] == f"steps 2-7 of {run_steps(tiny_scene())}"
     # rows timed one by one; overall by one timer around the call, in other runs: close, not equal
@@ -144,7 +149,7 @@ def test_bench_table_and_json(model_dir, tmp_path):
     r = runner.invoke(app, ["bench", "dam_break", "--model", str(model_dir), "--steps", "3", "--warmup", "1",
                             "--json", str(tmp_path / "b.json")])
     assert r.exit_code == 0, r.output
-    for text in ("neighbour_data", "prediction", "viscosity (shared)", "3.98x"):
+    for text in ("neighbour_data", "prediction", "viscosity (shared)", "3.98x", "whole step", "(grid viscosity)"):
         assert text in r.output, text
     saved = json.loads((tmp_path / "b.json").read_text())
     assert saved["scene"] == "dam_break" and saved["thesis"]["wcsph"]["overall"] == 3.7342
@@ -157,7 +162,7 @@ def test_bench_defaults_to_the_whole_run(model_dir):
     assert total == 31  # 3 frame intervals of 10 steps, and the step that computes the last frame
     res = bench(sc, model_dir, warmup=3, threads=1, chunk=4)
     assert res["window"] == "whole run" and res["steps"] == {"wcsph": total - 3, "neural": total - 3}
-    assert all(s == "ok" for s in res["status"].values()) and len(res["status"]) == 4
+    assert all(s == "ok" for s in res["status"].values()) and len(res["status"]) == 6
 
 
 def test_cli_errors_are_clear(model_dir, tmp_path):

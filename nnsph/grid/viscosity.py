@@ -23,7 +23,7 @@ the transfer of the pressure force; sum_c w_ic = 1):
    kinetic energy change exactly as the grid's.
 
 nu: the kinematic viscosity of Monaghan's artificial viscosity, alpha h c0 / 8 in 2D
-(Monaghan 2005, Rep. Prog. Phys. 68, 1703, sec. 6.2). Explicit stability: a cell's rate is at
+(Monaghan 2005, Rep. Prog. Phys. 68, 1703). Explicit stability: a cell's rate is at
 most 8 nu / h^2, so dt nu / h^2 <= 1/4; with dt = cfl h / c0 this is alpha cfl / 8 (0.004 for
 alpha = 0.08, cfl = 0.4).
 """
@@ -42,7 +42,7 @@ from nnsph.util.timers import OFF, Timers
 
 def monaghan_kinematic_viscosity(alpha: float, h: float, c0: float) -> float:
     """nu = alpha h c0 / 8 [length^2 / s]: the shear viscosity of Monaghan's artificial viscosity
-    in 2D (Monaghan 2005, sec. 6.2)."""
+    in 2D (Monaghan 2005, Rep. Prog. Phys. 68, 1703)."""
     return alpha * h * c0 / 8.0
 
 
