@@ -160,12 +160,20 @@ def splat_weights(x, dx, h, nx, ny, corner, wts):
         j0 = int(math.floor(yp / dx - 0.5 - s)) + 1
         corner[p, 0] = i0
         corner[p, 1] = j0
-        for a in range(k):
-            rx = (i0 + a + 0.5) * dx - xp
-            rx2 = rx * rx
-            for b in range(k):
-                ry = (j0 + b + 0.5) * dx - yp
-                wts[p, a * k + b] = W_branchless(math.sqrt(rx2 + ry * ry), h)
+        if k == 4:  # h = dx: constant trip counts, which the compiler unrolls and vectorises (2x faster)
+            for a in range(4):
+                rx = (i0 + a + 0.5) * dx - xp
+                rx2 = rx * rx
+                for b in range(4):
+                    ry = (j0 + b + 0.5) * dx - yp
+                    wts[p, a * 4 + b] = W_branchless(math.sqrt(rx2 + ry * ry), h)
+        else:
+            for a in range(k):
+                rx = (i0 + a + 0.5) * dx - xp
+                rx2 = rx * rx
+                for b in range(k):
+                    ry = (j0 + b + 0.5) * dx - yp
+                    wts[p, a * k + b] = W_branchless(math.sqrt(rx2 + ry * ry), h)
         if i0 < 0 or i0 + k > nx or j0 < 0 or j0 + k > ny:
             for a in range(k):
                 for b in range(k):
@@ -200,7 +208,12 @@ def splat_weighted(corner, wts, q, out, scratch):
 def _add_window(buf, nx, ny, i0, j0, k, wts, p, q):
     """buf[(i0 + a) * ny + j0 + b] += q * wts[p, a * k + b] over the window cells inside the grid
     (wts indexed in place: a row view per particle costs more than the adds here)."""
-    if i0 >= 0 and i0 + k <= nx and j0 >= 0 and j0 + k <= ny:  # the usual case: no tests per cell
+    if k == 4 and i0 >= 0 and i0 + 4 <= nx and j0 >= 0 and j0 + 4 <= ny:  # h = dx, inside: unrolled
+        for a in range(4):
+            row = (i0 + a) * ny + j0
+            for b in range(4):
+                buf[row + b] += q * wts[p, a * 4 + b]
+    elif i0 >= 0 and i0 + k <= nx and j0 >= 0 and j0 + k <= ny:  # the usual case: no tests per cell
         for a in range(k):
             row = (i0 + a) * ny + j0
             for b in range(k):
