@@ -139,6 +139,15 @@ def time_solvers(scene, kinds, threads: int, steps: int, turns: int, warmup: int
     return out
 
 
+def _status_mb(key: str) -> float:
+    """A memory figure of this process from /proc/self/status (VmRSS, VmHWM) in MB; VmHWM is the
+    peak of this process image (getrusage's ru_maxrss would carry the parent's over exec)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def memory_child(size: str, kind: str) -> None:
     """Run in a fresh process: print {"baseline_mb", "peak_mb"} for MEMORY_STEPS steps at 1 thread."""
     import numba
@@ -149,12 +158,11 @@ def memory_child(size: str, kind: str) -> None:
     numba.set_num_threads(1)
     torch.set_num_threads(1)
     scene = scene_for(size)
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    base = _status_mb("VmRSS")
     sim = make_simulation(scene, make_model(kind, scene))
     for _ in range(MEMORY_STEPS):
         sim.step()
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"baseline_mb": base, "peak_mb": peak}))
+    print(json.dumps({"baseline_mb": base, "peak_mb": _status_mb("VmHWM")}))
 
 
 def peak_memory(size: str, kind: str) -> dict:
@@ -197,7 +205,7 @@ def evaluate_targets(rows: list[dict]) -> dict:
             v = (b / nb) / (a / na)
             t[f"linearity_{kind}_1M_vs_100k"] = {"value": v, "target": 1.3, "met": v <= 1.3}
     for r in rows:
-        if r["size"] == "1000000" and r["threads"] == 2:
+        if r["size"] == "1000000" and r["threads"] in (2, None):
             for kind, mem in r.get("memory", {}).items():
                 if kind != "wcsph" and "peak_mb" in mem:
                     t[f"peak_memory_mb_{kind}_1M"] = {"value": mem["peak_mb"], "target": 1024,
@@ -218,6 +226,7 @@ def main() -> None:
     ap.add_argument("--solvers", default=",".join(SOLVERS))
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--no-memory", action="store_true")
+    ap.add_argument("--memory-only", action="store_true", help="only the peak-memory processes, no timing")
     ap.add_argument("--out", default="benchmarks/results/step.json")
     a = ap.parse_args()
     from nnsph.eval.bench import run_steps
@@ -229,6 +238,15 @@ def main() -> None:
         scene = scene_for(size)
         kinds = [k for k in solvers if not (k == "unet" and size == "1000000")]  # its activations: several GB
         memory = {} if a.no_memory else {k: peak_memory(size, k) for k in kinds}
+        if a.memory_only:
+            from nnsph.scene.seeding import initial_fluid
+
+            rows.append({"size": size, "scene": scene.name, "n_fluid": len(initial_fluid(scene)[0]), "threads": None,
+                         "solvers": {}, "memory": memory})
+            print(f"{scene.name}: " + ", ".join(f"{k} peak {m.get('peak_mb', float('nan')):.0f} MB "
+                                                 f"(imports {m.get('baseline_mb', float('nan')):.0f})"
+                                                 for k, m in memory.items()), flush=True)
+            continue
         for threads in (int(t) for t in a.threads.split(",")):
             if size == "thesis" and threads > 1:
                 continue  # a run of < 3000 particles uses one thread (`nnsph.run.set_threads`)

@@ -20,12 +20,18 @@ the transfer of the pressure force; sum_c w_ic = 1):
    force (the share near-wall particles put there stays unforced); both only dissipate;
 4. back to the particles by mass share, a_i = sum_c w_ic F_c / M_c. Then
    sum_i m a_i = sum_c F_c and sum_i m v_i . a_i = sum_c u_c . F_c: the particle momentum and
-   kinetic energy change exactly as the grid's.
+   kinetic energy change exactly as the grid's;
+5. sub-cell damping: the grid sees only cell means, so particle velocities that differ within
+   a cell (which Monaghan's pair term damps) would stay undamped. They relax towards the
+   interpolated grid velocity, a_i += r (sum_c w_ic u_c - v_i), at r = `SUBCELL_RATE` nu / h^2,
+   the rate of the grid Laplacian's finest mode. It conserves momentum exactly
+   (sum_i m w_ic u_c summed is sum_c M_c u_c = sum_i m v_i) and only dissipates
+   (sum_i m v_i . a_i = r (sum_c M_c |u_c|^2 - sum_i m |v_i|^2) <= 0, per cell by Jensen).
 
 nu: the kinematic viscosity of Monaghan's artificial viscosity, alpha h c0 / 8 in 2D
 (Monaghan 2005, Rep. Prog. Phys. 68, 1703). Explicit stability: a cell's rate is at
 most 8 nu / h^2, so dt nu / h^2 <= 1/4; with dt = cfl h / c0 this is alpha cfl / 8 (0.004 for
-alpha = 0.08, cfl = 0.4).
+alpha = 0.08, cfl = 0.4); the sub-cell damping's dt r is 8 times that.
 """
 
 from __future__ import annotations
@@ -38,6 +44,8 @@ from numba import njit, prange
 
 from nnsph.grid.transfer import _bilinear
 from nnsph.util.timers import OFF, Timers
+
+SUBCELL_RATE = 8.0  # sub-cell damping rate in units of nu / h^2 (step 5)
 
 
 def monaghan_kinematic_viscosity(alpha: float, h: float, c0: float) -> float:
@@ -186,21 +194,30 @@ def viscous_cell_acceleration(mp, u, solid, k, no_slip, box, acc):
 
 
 @njit(parallel=True, fastmath=True, cache=True)
-def interpolate_acceleration(acc, dx, x, a_out):
-    """a_out [n, 2] = sum_c w_ic acc_c: the mass-share transfer back to the particles x [n, 2]
-    (bilinear, as `splat_mass_momentum`); acc (nx, ny, 2)."""
+def interpolate_acceleration(acc, u, relax, dx, x, v, a_out):
+    """a_out [n, 2] = sum_c w_ic (acc_c + relax u_c) - relax v_i: the mass-share transfer back to
+    the particles x, v [n, 2] (bilinear, as `splat_mass_momentum`) with the sub-cell damping of
+    rate relax [1 / s] (step 5); acc, u (nx, ny, 2)."""
     nx, ny = acc.shape[0], acc.shape[1]
     for p in prange(x.shape[0]):
         i0, j0, fx, fy = _bilinear(x[p, 0], x[p, 1], dx, nx, ny)
+        w00 = (1.0 - fx) * (1.0 - fy)
+        w01 = (1.0 - fx) * fy
+        w10 = fx * (1.0 - fy)
+        w11 = fx * fy
         for d in range(2):
-            a_out[p, d] = (1.0 - fx) * ((1.0 - fy) * acc[i0, j0, d] + fy * acc[i0, j0 + 1, d]) + fx * (
-                (1.0 - fy) * acc[i0 + 1, j0, d] + fy * acc[i0 + 1, j0 + 1, d])
+            a00 = acc[i0, j0, d] + relax * u[i0, j0, d]
+            a01 = acc[i0, j0 + 1, d] + relax * u[i0, j0 + 1, d]
+            a10 = acc[i0 + 1, j0, d] + relax * u[i0 + 1, j0, d]
+            a11 = acc[i0 + 1, j0 + 1, d] + relax * u[i0 + 1, j0 + 1, d]
+            a_out[p, d] = w00 * a00 + w01 * a01 + w10 * a10 + w11 * a11 - relax * v[p, d]
 
 
 @njit(cache=True)
-def grid_viscosity(x, v, m, dx, k, solid, no_slip, mp, u, acc, scratch, chunk_box, box, a_out):
-    """Steps 1-4 of the module docstring in one call: viscous acceleration a_out [n, 2]
-    [length / s^2] of particles x, v [n, 2] of mass m; k = nu / h^2; buffers mp (nx, ny, 3),
+def grid_viscosity(x, v, m, dx, k, relax, solid, no_slip, mp, u, acc, scratch, chunk_box, box, a_out):
+    """Steps 1-5 of the module docstring in one call: viscous acceleration a_out [n, 2]
+    [length / s^2] of particles x, v [n, 2] of mass m; k = nu / h^2, relax the sub-cell damping
+    rate [1 / s]; buffers mp (nx, ny, 3),
     u and acc (nx, ny, 2), scratch [threads, >= 3 nx ny], chunk_box int64 [threads, 4], box
     int64 [4]. Grid passes run over the particles' node box only (`node_box`)."""
     nx, ny = solid.shape
@@ -208,7 +225,7 @@ def grid_viscosity(x, v, m, dx, k, solid, no_slip, mp, u, acc, scratch, chunk_bo
     splat_mass_momentum(x, v, m, dx, box, mp, scratch)
     grid_velocity(mp, box, u)
     viscous_cell_acceleration(mp, u, solid, k, no_slip, box, acc)
-    interpolate_acceleration(acc, dx, x, a_out)
+    interpolate_acceleration(acc, u, relax, dx, x, v, a_out)
 
 
 class GridViscosity:
@@ -225,11 +242,13 @@ class GridViscosity:
 
     name = "grid"
 
-    def __init__(self, solid: np.ndarray, dx: float, h: float, m: float, nu: float, no_slip: bool):
+    def __init__(self, solid: np.ndarray, dx: float, h: float, m: float, nu: float, no_slip: bool,
+                 subcell_rate: float = SUBCELL_RATE):
         nx, ny = solid.shape
         self.solid = np.ascontiguousarray(solid, dtype=np.bool_)
         self.dx, self.m, self.nu, self.no_slip = float(dx), float(m), float(nu), bool(no_slip)
         self.k = self.nu / (h * h)
+        self.relax = subcell_rate * self.k
         self.mp = np.zeros((nx, ny, 3))
         self.u = np.zeros((nx, ny, 2))
         self.acc = np.zeros((nx, ny, 2))
@@ -242,8 +261,8 @@ class GridViscosity:
         scratch, chunk_box = self._scratch[:nt], self._chunk_box[:nt]
         with timers.section("viscosity"):
             if not any(timers.wants(name) for name in self.SECTIONS):
-                grid_viscosity(x, v, self.m, self.dx, self.k, self.solid, self.no_slip, self.mp, self.u, self.acc,
-                               scratch, chunk_box, self.box, a_out)
+                grid_viscosity(x, v, self.m, self.dx, self.k, self.relax, self.solid, self.no_slip, self.mp, self.u,
+                               self.acc, scratch, chunk_box, self.box, a_out)
                 return
             with timers.section("velocity_grid"):
                 node_box(x, self.dx, self.solid.shape[0], self.solid.shape[1], chunk_box, self.box)
@@ -252,10 +271,11 @@ class GridViscosity:
                 grid_velocity(self.mp, self.box, self.u)
                 viscous_cell_acceleration(self.mp, self.u, self.solid, self.k, self.no_slip, self.box, self.acc)
             with timers.section("viscosity_interpolation"):
-                interpolate_acceleration(self.acc, self.dx, x, a_out)
+                interpolate_acceleration(self.acc, self.u, self.relax, self.dx, x, v, a_out)
 
     def stability_number(self, dt: float) -> float:
-        """dt nu / h^2: explicit diffusion is stable for <= 1/4 (a cell's rate is at most 8 nu / h^2)."""
+        """dt nu / h^2: explicit diffusion is stable for <= 1/4 (a cell's rate is at most 8 nu / h^2),
+        and the sub-cell damping for dt relax < 2."""
         return dt * self.k
 
 
