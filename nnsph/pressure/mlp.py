@@ -265,10 +265,18 @@ class NeuralPressure(GridModel):
         self._n_written = 0
         self.ws.f_grid.fill(0.0)
 
+    BIAS_BLOCK = 1 << 16  # cells per block of the zero-pressure pass: the feature rows it touches
+
     def _zero_pressure_outputs(self) -> np.ndarray:
-        """Network outputs float32 [nx * ny, 2] of every cell with all nine pressures zero (4.4.1)."""
-        feats = self.ws.cell_features(np.zeros_like(self.ws.p_grid), self.flags)
-        return self.mlp.forward(feats, self.pred).copy()
+        """Network outputs float32 [nx * ny, 2] of every cell with all nine pressures zero (4.4.1),
+        in blocks of cells, so that a large grid touches only a block's rows of the feature buffer."""
+        m = self.ws.nx * self.ws.ny
+        zero = np.zeros_like(self.ws.p_grid)
+        bias = np.empty((m, 2), dtype=np.float32)
+        for start in range(0, m, self.BIAS_BLOCK):
+            cells = np.arange(start, min(start + self.BIAS_BLOCK, m), dtype=np.int64)
+            self.mlp.forward(self.ws.cell_features(zero, self.flags, cells), bias[start:start + len(cells)])
+        return bias
 
     def cell_forces(self, p_grid: np.ndarray, timers: Timers = OFF, read: np.ndarray | None = None) -> np.ndarray:
         """Bias-free predicted cell forces (nx, ny, 2) [force] for a pressure grid (nx, ny); a view
