@@ -176,46 +176,49 @@ def peak_memory(size: str, kind: str) -> dict:
 
 
 def evaluate_targets(rows: list[dict]) -> dict:
-    """The issue's targets from the 2-thread rows (None where the run lacks the data)."""
+    """The issue's targets (stated for 2 threads), from the rows of each thread count: names end
+    in _<threads>T. On a host shared with other jobs the 2-thread wall times are bound by the
+    wait for descheduled threads at every parallel region; the 1-thread CPU times are not."""
     by = {(r["size"], r["threads"]): r for r in rows}
     t = {}
 
-    def whole(size, kind, threads=2):
+    def whole(size, kind, threads):
         r = by.get((size, threads))
         return None if r is None or r["solvers"].get(kind, {}).get("whole_ms") is None else r["solvers"][kind]["whole_ms"]
 
-    for size in ("20000", "100000"):
-        for kind in ("grid_eos", "mlp", "unet"):
-            w, m = whole(size, "wcsph"), whole(size, kind)
-            if w and m:
-                t[f"whole_step_ratio_{kind}_{size}"] = {"value": m / w, "target": 0.5, "met": m / w <= 0.5}
-    r = by.get(("100000", 2))
-    if r:
-        wc = r["solvers"].get("wcsph", {}).get("ops_ms", {})
-        for kind in ("mlp", "grid_eos"):
-            ops = r["solvers"].get(kind, {}).get("ops_ms", {})
-            if "density" in wc and "density_grid" in ops and "velocity_grid" in ops:
-                v = (ops["density_grid"] + ops["velocity_grid"]) / wc["density"]
-                t[f"density_momentum_splat_vs_wcsph_density_{kind}_100000"] = {"value": v, "target": 1 / 3,
-                                                                              "met": v <= 1 / 3}
-    for kind in SOLVERS:
-        a, b = whole("100000", kind), whole("1000000", kind)
-        if a and b:
-            na, nb = by[("100000", 2)]["n_fluid"], by[("1000000", 2)]["n_fluid"]
-            v = (b / nb) / (a / na)
-            t[f"linearity_{kind}_1M_vs_100k"] = {"value": v, "target": 1.3, "met": v <= 1.3}
+    for th in sorted({r["threads"] for r in rows if r["threads"]}):
+        for size in ("20000", "100000"):
+            for kind in ("grid_eos", "mlp", "unet"):
+                w, m = whole(size, "wcsph", th), whole(size, kind, th)
+                if w and m:
+                    t[f"whole_step_ratio_{kind}_{size}_{th}T"] = {"value": m / w, "target": 0.5, "met": m / w <= 0.5}
+        r = by.get(("100000", th))
+        if r:
+            wc = r["solvers"].get("wcsph", {}).get("ops_ms", {})
+            for kind in ("mlp", "grid_eos"):
+                ops = r["solvers"].get(kind, {}).get("ops_ms", {})
+                if "density" in wc and "density_grid" in ops and "velocity_grid" in ops:
+                    v = (ops["density_grid"] + ops["velocity_grid"]) / wc["density"]
+                    t[f"density_momentum_splat_vs_wcsph_density_{kind}_100000_{th}T"] = {
+                        "value": v, "target": 1 / 3, "met": v <= 1 / 3}
+        for kind in SOLVERS:
+            a, b = whole("100000", kind, th), whole("1000000", kind, th)
+            if a and b:
+                na, nb = by[("100000", th)]["n_fluid"], by[("1000000", th)]["n_fluid"]
+                v = (b / nb) / (a / na)
+                t[f"linearity_{kind}_1M_vs_100k_{th}T"] = {"value": v, "target": 1.3, "met": v <= 1.3}
+        w = whole("100000", "wcsph", th)
+        if w:
+            n = by[("100000", th)]["n_fluid"]
+            v = n / (w * 1e-3) / 1e6
+            t[f"wcsph_particle_steps_per_s_M_100000_{th}T"] = {"value": v, "target": 6.0, "met": v >= 6.0,
+                                                               "note": "measured at ~100k, the issue names 80k"}
     for r in rows:
-        if r["size"] == "1000000" and r["threads"] in (2, None):
+        if r["size"] == "1000000":
             for kind, mem in r.get("memory", {}).items():
                 if kind != "wcsph" and "peak_mb" in mem:
                     t[f"peak_memory_mb_{kind}_1M"] = {"value": mem["peak_mb"], "target": 1024,
                                                       "met": mem["peak_mb"] <= 1024}
-    w = whole("100000", "wcsph")
-    if w:
-        n = by[("100000", 2)]["n_fluid"]
-        v = n / (w * 1e-3) / 1e6
-        t["wcsph_particle_steps_per_s_M_100000"] = {"value": v, "target": 6.0, "met": v >= 6.0,
-                                                     "note": "measured at ~100k, the issue names 80k"}
     return t
 
 
@@ -275,7 +278,7 @@ def main() -> None:
                 print(f"  {kind:<9} whole {whole_s} ms/step {ratio:<13} [{r['status'][:60]}] {mem_s}\n"
                       f"            " + ", ".join(f"{k} {v:.3f}" for v, k in top), flush=True)
     targets = evaluate_targets(rows)
-    print("\ntargets (2 threads, same run):")
+    print("\ntargets (same run; the issue states them for 2 threads):")
     for name, t in targets.items():
         print(f"  {name:<58} {t['value']:10.3f}  target {t['target']:.3g}  {'met' if t['met'] else 'MISSED'}")
     import os
