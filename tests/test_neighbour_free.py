@@ -63,3 +63,12 @@ def test_wcsph_and_a_model_with_sph_viscosity_search_neighbours(calls):
     for _ in range(100):
         sim.step()
     assert calls == {"search": 100, "sph_viscosity": 100}
+
+
+def test_compare_viscosity_option_is_checked(tmp_path):
+    from typer.testing import CliRunner
+
+    from nnsph.cli.main import app
+
+    r = CliRunner().invoke(app, ["compare", "--model", "grid_eos", "--viscosity", "pair", "--out", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "--viscosity must be grid or sph" in r.output
