@@ -204,7 +204,8 @@ def make_simulation(scene: Scene, pressure_model: PressureModel | None = None,
     nbrs = Neighbours.build(boundary_particles(solid, P.dx), P.width, P.height, P.h, n)
     grid_visc = None
     if not pressure_model.needs_neighbours and scene.physics.model_viscosity == "grid":
-        grid_visc = GridViscosity(solid, P.dx, P.h, P.m, monaghan_kinematic_viscosity(P.alpha, P.h, P.c0), P.no_slip)
+        grid_visc = GridViscosity(solid, P.dx, P.h, P.m, monaghan_kinematic_viscosity(P.alpha, P.h, P.c0), P.no_slip,
+                                  P.dt)
     return Simulation(
         scene=scene, params=P, pressure_model=pressure_model, x=x, v=v,
         ids=np.arange(n, dtype=np.int64), solid=solid, nbrs=nbrs, forces=Forces.empty(n), timers=timers or Timers(),

@@ -22,16 +22,18 @@ the transfer of the pressure force; sum_c w_ic = 1):
    sum_i m a_i = sum_c F_c and sum_i m v_i . a_i = sum_c u_c . F_c: the particle momentum and
    kinetic energy change exactly as the grid's;
 5. sub-cell damping: the grid sees only cell means, so particle velocities that differ within
-   a cell (which Monaghan's pair term damps) would stay undamped. They relax towards the
-   interpolated grid velocity, a_i += r (sum_c w_ic u_c - v_i), at r = `SUBCELL_RATE` nu / h^2,
-   the rate of the grid Laplacian's finest mode. It conserves momentum exactly
+   a cell (which Monaghan's pair term damps, strongly for close approaching pairs) would stay
+   undamped, and particles clump. They relax towards the interpolated grid velocity,
+   a_i += r (sum_c w_ic u_c - v_i), at r = `SUBCELL_RATE` nu / h^2 = 25 alpha c0 / h (the order
+   of Monaghan's rate for a close pair, alpha c0 / h times its kernel sum), at most 1 / dt (a
+   step then blends at most fully to the grid velocity). It conserves momentum exactly
    (sum_i m w_ic u_c summed is sum_c M_c u_c = sum_i m v_i) and only dissipates
    (sum_i m v_i . a_i = r (sum_c M_c |u_c|^2 - sum_i m |v_i|^2) <= 0, per cell by Jensen).
 
 nu: the kinematic viscosity of Monaghan's artificial viscosity, alpha h c0 / 8 in 2D
 (Monaghan 2005, Rep. Prog. Phys. 68, 1703). Explicit stability: a cell's rate is at
 most 8 nu / h^2, so dt nu / h^2 <= 1/4; with dt = cfl h / c0 this is alpha cfl / 8 (0.004 for
-alpha = 0.08, cfl = 0.4); the sub-cell damping's dt r is 8 times that.
+alpha = 0.08, cfl = 0.4); the sub-cell damping's dt r = min(25 alpha cfl, 1) <= 1 < 2.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from numba import njit, prange
 from nnsph.grid.transfer import _bilinear
 from nnsph.util.timers import OFF, Timers
 
-SUBCELL_RATE = 8.0  # sub-cell damping rate in units of nu / h^2 (step 5)
+SUBCELL_RATE = 200.0  # sub-cell damping rate in units of nu / h^2 (step 5; docs/grid_viscosity.md)
 
 
 def monaghan_kinematic_viscosity(alpha: float, h: float, c0: float) -> float:
@@ -243,12 +245,12 @@ class GridViscosity:
     name = "grid"
 
     def __init__(self, solid: np.ndarray, dx: float, h: float, m: float, nu: float, no_slip: bool,
-                 subcell_rate: float = SUBCELL_RATE):
+                 dt: float, subcell_rate: float = SUBCELL_RATE):
         nx, ny = solid.shape
         self.solid = np.ascontiguousarray(solid, dtype=np.bool_)
         self.dx, self.m, self.nu, self.no_slip = float(dx), float(m), float(nu), bool(no_slip)
         self.k = self.nu / (h * h)
-        self.relax = subcell_rate * self.k
+        self.relax = min(subcell_rate * self.k, 1.0 / dt)  # [1 / s], step 5
         self.mp = np.zeros((nx, ny, 3))
         self.u = np.zeros((nx, ny, 2))
         self.acc = np.zeros((nx, ny, 2))
