@@ -147,7 +147,7 @@ def test_bench_table_and_json(model_dir, tmp_path):
     assert res["ops_sum"]["neural"] > 0 and res["ops_sum"]["wcsph"] > 0
     assert res["neural"]["overall"] != res["ops_sum"]["neural"]
     r = runner.invoke(app, ["bench", "dam_break", "--model", str(model_dir), "--steps", "3", "--warmup", "1",
-                            "--json", str(tmp_path / "b.json")])
+                            "--set", "physics.model_viscosity=grid", "--json", str(tmp_path / "b.json")])
     assert r.exit_code == 0, r.output
     for text in ("neighbour_data", "prediction", "viscosity (shared)", "3.98x", "whole step", "(grid viscosity)"):
         assert text in r.output, text

@@ -40,7 +40,7 @@ def _model(kind, scene):
 
 @pytest.mark.parametrize("kind", ["thesis", "unet", "grid_eos"])
 def test_model_step_runs_no_neighbour_search(kind, calls):
-    scene = load_scene("dam_break")
+    scene = load_scene("dam_break", ["physics.model_viscosity=grid"])
     sim = simulation.make_simulation(scene, _model(kind, scene))
     x0 = sim.x.copy()
     for _ in range(100):
@@ -72,3 +72,7 @@ def test_compare_viscosity_option_is_checked(tmp_path):
 
     r = CliRunner().invoke(app, ["compare", "--model", "grid_eos", "--viscosity", "pair", "--out", str(tmp_path / "c")])
     assert r.exit_code == 2 and "--viscosity must be grid or sph" in r.output
+
+
+def test_the_default_model_viscosity_is_the_grid():
+    assert load_scene("dam_break").physics.model_viscosity == "grid"
