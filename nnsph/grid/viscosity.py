@@ -231,12 +231,15 @@ def grid_viscosity(x, v, m, dx, k, relax, solid, no_slip, mp, u, acc, scratch, c
 
 
 class GridViscosity:
-    """The grid viscosity of one run: buffers for the scene's grid, nu from the scene's alpha
-    and c0 (`monaghan_kinematic_viscosity`), no-slip from its boundary setting.
+    """The grid viscosity of one run: buffers for the grid of the flag grid `solid` (nx, ny)
+    bool; cell size dx, smoothing length h [length], particle mass m, kinematic viscosity nu
+    [length^2 / s] (`make_simulation` passes `monaghan_kinematic_viscosity` of the scene),
+    no_slip walls or not, time step dt [s] (caps the sub-cell rate at 1 / dt), subcell_rate in
+    units of nu / h^2.
 
     Call ``visc(x, v, a_out, timers)``: viscous acceleration a_out [n, 2] [length / s^2] of the
     fluid x, v [n, 2]. Timer sections: "viscosity" (the whole call), and within it, when timed,
-    "velocity_grid" (step 1), "viscous_forces" (2-3), "viscosity_interpolation" (4); otherwise
+    "velocity_grid" (step 1), "viscous_forces" (2-3), "viscosity_interpolation" (4-5); otherwise
     the steps run as one compiled call. Needs no neighbour data.
     """
 
