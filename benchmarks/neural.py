@@ -28,7 +28,7 @@ from nnsph.pressure.factory import bundled_model_path
 from nnsph.scene.config import load_scene, scene_from_dict
 
 
-def scaled_dam_break(n_fluid: int):
+def scaled_dam_break(n_fluid: int, model_viscosity: str = "sph"):
     """The thesis dam break (64 x 64 cells, 16 x 32 column at the right wall, 4 x 8 obstacle)
     scaled by s = sqrt(n_fluid / 512) in both directions: about n_fluid particles, one per cell.
     The column starts hydrostatically compressed, so after the short warm-up the pressure (and
@@ -41,7 +41,7 @@ def scaled_dam_break(n_fluid: int):
         "domain": {"cells": [n, n], "cell_size": 1.0, "wall": 1},
         "fluid": [{"min": [n - 1 - w, 1], "max": [n - 1, 1 + h], "hydrostatic": True}],
         "obstacle": [{"min": [ox, 1], "max": [ox + ow, 1 + oh]}],
-        "physics": {"viscosity": 0.08},
+        "physics": {"viscosity": 0.08, "model_viscosity": model_viscosity},
         "time": {"dt": "auto"},
     })
 

@@ -59,7 +59,10 @@ def cpu_model() -> str:
 def scene_for(size: str):
     from nnsph.scene.config import load_scene
 
-    return load_scene("dam_break") if size == "thesis" else scaled_dam_break(int(size))
+    # the neighbour-free model step: grid viscosity (the scenes' default is WCSPH's)
+    if size == "thesis":
+        return load_scene("dam_break", ["physics.model_viscosity=grid"])
+    return scaled_dam_break(int(size), model_viscosity="grid")
 
 
 def make_model(kind: str, scene):

@@ -74,5 +74,6 @@ def test_compare_viscosity_option_is_checked(tmp_path):
     assert r.exit_code == 2 and "--viscosity must be grid or sph" in r.output
 
 
-def test_the_default_model_viscosity_is_the_grid():
-    assert load_scene("dam_break").physics.model_viscosity == "grid"
+def test_the_default_model_viscosity_is_wcsphs():
+    # the grid viscosity passes fewer quality bars (docs/grid_viscosity.md), so it is opt-in
+    assert load_scene("dam_break").physics.model_viscosity == "sph"

@@ -101,8 +101,8 @@ class Physics(_Strict):
     kernel: Literal["cubic_spline"] = "cubic_spline"
     boundary: Literal["no_slip", "free_slip"] = Field("no_slip", description="viscosity against wall particles or not")
     model_viscosity: Literal["grid", "sph"] = Field(
-        "grid", description="viscosity of a learned/grid model step: grid (neighbour-free) or sph (WCSPH's); "
-                            "WCSPH always uses its own")
+        "sph", description="viscosity of a learned/grid model step: sph (WCSPH's, with its neighbour search) "
+                           "or grid (neighbour-free); WCSPH always uses its own")
 
     @field_validator("gravity")
     @classmethod
