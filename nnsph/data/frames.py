@@ -11,6 +11,9 @@ Shard layout (``shard-NNNN.h5``, F frames of an (nx, ny) grid, rotations include
     velocity  (F, 2, nx, ny) float32   mean particle velocity per cell [length / s] (0 where empty)
     gravity   (F, 2)         float32   gravity of the frame's variation (rotated) [length / s^2]
     sim, frame (F,)          int64
+    positions (F, n, 2)      float32   fluid positions [length], original particle order (only
+    velocities (F, n, 2)     float32   with ``particles = true``; the shard's ``scene`` attribute
+                                       then holds the scene TOML) [length / s]
 
 Metadata (``metadata.json``) is the cell dataset's, plus ``"layout": "frames"``,
 ``"channels"`` (= ``feature_order``), ``"grid_shape"``, ``"particle_mass"``, ``"dt"``;
@@ -49,7 +52,9 @@ class FrameGrids:
         self.ones = np.ones(n)
         self.weight = np.zeros(scene.shape)
         self.momentum = np.zeros((*scene.shape, 2))
-        self.parts: dict[str, list] = {k: [] for k in ("inputs", "targets", "velocity", "gravity", "sim", "frame")}
+        keys = ("inputs", "targets", "velocity", "gravity", "sim", "frame")
+        self.particles = bool(getattr(task, "particles", False))
+        self.parts: dict[str, list] = {k: [] for k in keys + (("positions", "velocities") if self.particles else ())}
         self.p_max = 0.0
         self.f_max = 0.0
 
@@ -83,6 +88,11 @@ class FrameGrids:
             self.parts["gravity"].append(rotate_vectors(g, r).astype(np.float32))
             self.parts["sim"].append(sid)
             self.parts["frame"].append(frame)
+        if self.particles:
+            for key, arr in (("positions", sim.x), ("velocities", sim.v)):
+                out = np.empty(arr.shape, np.float32)
+                out[sim.ids] = arr
+                self.parts[key].append(out)
         self.p_max = max(self.p_max, float(np.abs(inputs[0]).max()))
         self.f_max = max(self.f_max, float(np.sqrt((f_grid ** 2).sum(-1)).max()))
 

@@ -42,7 +42,7 @@ from nnsph.run import simulate
 from nnsph.io.text import UnreadableFileError, read_text
 from nnsph.scene.config import Integer, Number, Scene, SceneError, format_validation, load_scene, scene_from_dict, \
     scene_to_toml
-from nnsph.scene.generator import random_falling_scene
+from nnsph.scene.generator import random_falling_scene, random_scene
 from nnsph.scene.seeding import initial_fluid
 from nnsph.simulation import make_simulation
 from nnsph.sph.params import SPHParams
@@ -57,16 +57,19 @@ class _Strict(BaseModel):
 
 
 class Source(_Strict):
-    """One bundled/path scene, or `random_falling` seeded random falling-fluid scenes (5.1)."""
+    """One bundled/path scene, `random_falling` seeded random falling-fluid scenes (5.1), or
+    `random_scenes` seeded scenes of `nnsph.scene.generator.random_scene` (falls, columns,
+    layers, obstacles, several grid sizes)."""
 
     scene: str | None = None
     random_falling: Integer | None = Field(None, ge=1, le=10_000, description="number of random scenes")
+    random_scenes: Integer | None = Field(None, ge=1, le=10_000, description="number of random scenes")
     seed: Integer = Field(0, ge=0)
 
     @model_validator(mode="after")
     def _one_kind(self):
-        if (self.scene is None) == (self.random_falling is None):
-            raise ValueError("give exactly one of 'scene' or 'random_falling'")
+        if sum(v is not None for v in (self.scene, self.random_falling, self.random_scenes)) != 1:
+            raise ValueError("give exactly one of 'scene', 'random_falling' or 'random_scenes'")
         return self
 
 
@@ -103,6 +106,9 @@ class GenerateConfig(_Strict):
     # computed (both from the displaced state): training on disturbed states for rollouts
     position_noise: Number = Field(0.0, ge=0.0, le=0.5)
     frames: Integer | None = Field(None, ge=1, le=100_000, description="override every scene's frame count")
+    fps: Number | None = Field(None, gt=0, le=10_000, description="override every scene's frame rate")
+    # whole-frame samples also store every frame's fluid positions and velocities (unrotated only)
+    particles: bool = False
     p0: Number | Literal["auto"] = "auto"   # pseudo-pressure stiffness; auto: Tait B of the first source
     source: tuple[Source, ...] = Field(..., min_length=1)
     augment: Augment = Augment()
@@ -126,6 +132,7 @@ class SimTask:
     samples: str = "cells"
     position_noise: float = 0.0
     generation: str = "{}"  # JSON of the config's `generation_key`, recorded in the shard
+    particles: bool = False  # also record fluid positions and velocities per frame
 
     @property
     def shard(self) -> str:
@@ -170,11 +177,24 @@ def _base_scenes(cfg: GenerateConfig) -> list[tuple[Scene, str, int | None]]:
                 out.append((load_scene(src.scene), src.scene, None))
             except SceneError as err:
                 raise GenerateConfigError(f"source[{k}].scene: {err}") from None
-        else:
+        elif src.random_falling is not None:
             for s in range(src.random_falling):
                 seed = src.seed + s
                 out.append((random_falling_scene(seed), f"random_falling_{seed}", seed))
+        else:
+            for s in range(src.random_scenes):
+                seed = src.seed + s
+                scene = random_scene(seed)
+                out.append((scene, scene.name, seed))
+    if cfg.fps is not None:
+        out = [(_with_fps(scene, cfg.fps), label, seed) for scene, label, seed in out]
     return out
+
+
+def _with_fps(scene: Scene, fps: float) -> Scene:
+    d = scene.model_dump(mode="python")
+    d["time"]["fps"] = float(fps)
+    return scene_from_dict(d, source=f"{scene.name} at {fps:g} fps")
 
 
 def _with_gravity(scene: Scene, mult: float) -> Scene:
@@ -195,6 +215,8 @@ def plan(cfg: GenerateConfig, frames: int | None = None, samples: str | None = N
     bases = _base_scenes(cfg)
     p0 = bases[0][0].stiffness() if cfg.p0 == "auto" else float(cfg.p0)
     rotations = tuple(r // 90 for r in cfg.augment.rotations)
+    if cfg.particles and (cfg.samples != "frames" or rotations != (0,)):
+        raise GenerateConfigError("particles = true needs samples = \"frames\" and rotations = [0]")
     if any(r % 2 for r in rotations):
         for scene, label, _ in bases:
             if scene.shape[0] != scene.shape[1]:
@@ -207,7 +229,7 @@ def plan(cfg: GenerateConfig, frames: int | None = None, samples: str | None = N
             ids = tuple(i * len(rotations) + r for r in range(len(rotations)))
             tasks.append(SimTask(i, scene_to_toml(_with_gravity(scene, mult)), label, seed, mult, rotations,
                                  frames or cfg.frames, cfg.pressure_source, p0, ids, cfg.samples,
-                                 cfg.position_noise, generation))
+                                 cfg.position_noise, generation, cfg.particles))
     return tasks
 
 
@@ -305,7 +327,10 @@ def _run_frame_task(task: SimTask, scene: Scene, out_dir: str) -> dict:
         "seconds": res.seconds, "grid_shape": list(scene.shape), "particle_mass": collect.P.m, "dt": collect.P.dt,
         **provenance(task.generation, task.scene_toml),
     }
-    write_frame_shard(Path(out_dir) / task.shard, arrays, attrs={"info": json.dumps(info)})
+    attrs = {"info": json.dumps(info)}
+    if task.particles:
+        attrs["scene"] = task.scene_toml
+    write_frame_shard(Path(out_dir) / task.shard, arrays, attrs=attrs)
     return info
 
 

@@ -25,7 +25,8 @@ def generation_key(config: dict, frames: int | None = None) -> dict:
     applied when the metadata is written, not in the shards."""
     return {"name": config["name"], "frames": frames or config["frames"], "source": config["source"],
             "augment": config["augment"], "pressure_source": config["pressure_source"],
-            "samples": config["samples"], "p0": config["p0"], "position_noise": config["position_noise"]}
+            "samples": config["samples"], "p0": config["p0"], "position_noise": config["position_noise"],
+            **{k: config[k] for k in ("fps", "particles") if config.get(k) not in (None, False)}}
 
 
 def sha256(text: str) -> str:
