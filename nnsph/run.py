@@ -24,7 +24,7 @@ import nnsph
 from nnsph.io.atomic import write_text
 from nnsph.io.trajectory import TRAJECTORY_FILE, FrameRecorder, Trajectory, TrajectoryWriter, write_trajectory
 from nnsph.scene.config import Scene, scene_to_toml
-from nnsph.pressure.base import PressureModel
+from nnsph.pressure.base import FrameModel, PressureModel
 from nnsph.simulation import Simulation, SimulationError, make_simulation
 from nnsph.sph.params import SPHParams
 from nnsph.util.timers import Timers
@@ -155,7 +155,13 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
     status "running" until the end, then the final status. In the main thread, SIGINT or SIGTERM
     then finish the current frame, close the file with status "interrupted" and raise
     `RunInterrupted`.
+
+    A `FrameModel` (a learned simulator of whole frames) runs the scene itself (`run_frames`);
+    `on_frame` and `params` do not apply to it.
     """
+    if isinstance(pressure_model, FrameModel):
+        return pressure_model.run_frames(scene, frames=frames, progress=progress, timers=timers,
+                                         solver_name=solver_name, out_dir=out_dir, initial=initial, threads=threads)
     sim = make_simulation(scene, pressure_model, *(initial or (None, None)), timers=timers, params=params)
     set_threads(threads, sim.n_fluid)
     n_frames = frames or scene.time.frames

@@ -198,7 +198,25 @@ def _load_unet(path: Path, meta: dict, state: dict, arch: dict) -> LoadedModel:
     return LoadedModel(net=net, meta=meta, path=path, input_divisors=divisors, force_max=force_max)
 
 
-ARCHITECTURES = {"mlp": _load_mlp, "unet": _load_unet}  # architecture type -> loader
+def _load_gridnet(path: Path, meta: dict, state: dict, arch: dict) -> LoadedModel:
+    from nnsph.models.gridnet import GridNet
+
+    try:
+        net = GridNet(arch["e_in"], arch["o_in"], arch["e_out"], arch["o_out"], tuple(arch["widths"]))
+        net.load_state_dict(state)
+        spec = meta["feature_spec"]
+        if not isinstance(spec, dict):
+            raise TypeError("feature_spec is not a dict")
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise ModelFileError(f"{path}: inconsistent model file: {exc}") from None
+    net.eval().requires_grad_(False)
+    net.freeze()
+    return LoadedModel(net=net, meta=meta, path=path, input_divisors=torch.ones(arch["e_in"] + arch["o_in"]),
+                       force_max=1.0)
+
+
+# architecture type -> loader; "gridnet" is the learned grid simulator's network (`nnsph.gridsim`)
+ARCHITECTURES = {"mlp": _load_mlp, "unet": _load_unet, "gridnet": _load_gridnet}
 
 
 def _same(a: Any, b: Any) -> bool:

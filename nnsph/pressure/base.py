@@ -70,3 +70,19 @@ class PressureModel:
     @property
     def cells_per_call(self) -> float | None:
         return self.active_total / self.calls if self.calls else None
+
+
+class FrameModel(PressureModel):
+    """A model that replaces the whole time step, not only the pressure force: it advances the
+    fluid a frame at a time (e.g. the learned grid simulator, `nnsph.gridsim.stepper`).
+
+    `nnsph.run.simulate` hands such a model the whole run: ``run_frames(scene, frames=...,
+    progress=..., timers=..., solver_name=..., out_dir=..., initial=..., threads=...)`` returns
+    a `nnsph.run.RunResult` with the trajectory in the same format and at the same frame times
+    as a WCSPH run. It is never called per step (``__call__`` stays unimplemented).
+    """
+
+    name = "frame_model"
+
+    def run_frames(self, scene, **options):
+        raise NotImplementedError

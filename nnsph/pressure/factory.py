@@ -30,7 +30,8 @@ def pressure_model(scene: Scene, model: str | Path | None = None, backend: str =
     """The pressure model `--model` names, built for `scene`.
 
     model: a model folder or model.pt (its architecture type picks the class: a per-cell MLP
-    runs as `NeuralPressure`, a U-Net as `CNNPressure`); a preset: "oracle" (`OraclePressure`),
+    runs as `NeuralPressure`, a U-Net as `CNNPressure`, a learned grid simulator as the
+    `nnsph.pressure.base.FrameModel` `nnsph.gridsim.stepper.GridSimModel`); a preset: "oracle" (`OraclePressure`),
     "grid_eos" (the network-free `GridEOSPressure`), "thesis" (the bundled thesis model 3),
     "wcsph" (`WCSPHPressure`); None for the bundled model (nnsph/pretrained/model.pt).
     backend: MLP forward pass, "numba" or "torch". Raises `ModelFileError` (no or bad model
@@ -50,6 +51,10 @@ def pressure_model(scene: Scene, model: str | Path | None = None, backend: str =
         raise ModelFileError("no bundled model (nnsph/pretrained/ holds no model.pt); "
                              "pass --model MODEL_DIR with a trained model folder")
     loaded = load_model(path)
+    if loaded.meta["architecture"]["type"] == "gridnet":  # the learned grid simulator: a FrameModel
+        from nnsph.gridsim.stepper import GridSimModel
+
+        return GridSimModel(scene, loaded)
     if loaded.meta["architecture"]["type"] == "unet":  # load_model admits "mlp" and "unet"
         return CNNPressure(scene, P, loaded)
     return NeuralPressure(scene, P, loaded, backend)

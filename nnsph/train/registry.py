@@ -7,7 +7,7 @@ Each is an `nnsph.train.loop.Architecture` defined beside its training pieces
 
 from __future__ import annotations
 
-from nnsph.train import mlp, unet
+from nnsph.train import gridsim, mlp, unet
 from nnsph.train.loop import Architecture
 
 _ARCHITECTURES: dict[str, Architecture] = {}
@@ -40,3 +40,4 @@ def names() -> list[str]:
 
 register(mlp.ARCH)
 register(unet.ARCH, aliases=("cnn",))
+register(gridsim.ARCH)

@@ -1,0 +1,121 @@
+"""One learned step at run time: grid state -> network -> bundle of grid velocities -> particles.
+
+For particles at x [n, 2] with step-average velocity V and previous one V' (`nnsph.gridsim.grid`):
+
+1. window and state phi, U, U', s on it;
+2. network input z = (phi, U_y / v_s, U'_y / v_s, s | U_x / v_s, U'_x / v_s) (mirror-even |
+   mirror-odd channels, `nnsph.models.gridnet`), output r_b, b = 1..B;
+3. u*_b = U + b delta g + A delta r_b (gravity explicit, delta = step / B), then no-penetration;
+4. for b = 1..B: RK2 advection over delta with u*_b (CFL-split), projection out of solids;
+5. V_new = (x_new - x) / step (PIC) blended with V + (mean_b u*_b - U)(x) by `flip` (FLIP);
+6. volume corrector (`nnsph.gridsim.corrector`), projection again; V' <- V, V <- V_new.
+
+The network runs in torch (float32, inference mode); everything else in Numba (float64).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from nnsph.gridsim.corrector import correct_volume, solid_density
+from nnsph.gridsim.grid import StateBuffers, fluid_window, grid_state, no_penetration, window_solid
+from nnsph.gridsim.particles import advect_rk2, interp_velocity, max_speed, n_parts, project
+from nnsph.gridsim.spec import GridSimSpec
+from nnsph.models.gridnet import GridNet
+from nnsph.util.timers import OFF, Timers
+
+
+def network_input(phi, u, u_prev, solid_w, v_scale: float) -> np.ndarray:
+    """z (1, 6, nx, ny) float32 of the module docstring (even channels first)."""
+    inv = 1.0 / v_scale
+    z = np.empty((1, 6) + phi.shape, np.float32)
+    z[0, 0] = phi
+    z[0, 1] = u[..., 1] * inv
+    z[0, 2] = u_prev[..., 1] * inv
+    z[0, 3] = solid_w
+    z[0, 4] = u[..., 0] * inv
+    z[0, 5] = u_prev[..., 0] * inv
+    return z
+
+
+def bundle_velocities(u, r, g, spec: GridSimSpec, out) -> None:
+    """out (B, nx, ny, 2) = U + b delta g + A delta r_b; r (2B, nx, ny): r_y of b = 1..B, then r_x."""
+    B, d, A = spec.substeps, spec.delta, spec.accel_scale
+    for b in range(B):
+        out[b, ..., 0] = u[..., 0] + (b + 1) * d * g[0] + A * d * r[B + b]
+        out[b, ..., 1] = u[..., 1] + (b + 1) * d * g[1] + A * d * r[b]
+
+
+class LearnedStep:
+    """The step of the module docstring for one scene; buffers sized once."""
+
+    def __init__(self, spec: GridSimSpec, net: GridNet, solid: np.ndarray, gravity, n: int):
+        self.spec, self.net = spec, net
+        self.solid = np.ascontiguousarray(solid, dtype=np.bool_)
+        self.g = np.asarray(gravity, dtype=np.float64)
+        nx, ny = solid.shape
+        m = spec.multiple
+        max_cells = (-(-nx // m) * m + m) * (-(-ny // m) * m + m)
+        self.buf = StateBuffers(max_cells, n, spec.substeps)
+        self.x_local = np.zeros((n, 2))
+        self.x_start = np.zeros((n, 2))
+        self.mid = np.zeros((n, 2))
+        self.vel = np.zeros((n, 2))
+        self.grad = np.zeros((n, 2))
+        self.ones = np.ones(n)
+        self.clamped = np.zeros(n, np.int64)
+        self.windows: dict = {}
+        self.cells = 0  # window cells, summed over steps
+        self.steps = 0
+
+    def _window_arrays(self, w):
+        key = (w.i0, w.j0, w.nx, w.ny)
+        if key not in self.windows:
+            sw = window_solid(self.solid, w)
+            self.windows[key] = (sw, solid_density(sw, self.spec.cell_size, self.buf.scratch),
+                                 np.zeros(w.shape), np.zeros(w.shape), np.zeros((2,) + w.shape + (2,)))
+        return self.windows[key]
+
+    def __call__(self, x: np.ndarray, V: np.ndarray, V_prev: np.ndarray, timers: Timers = OFF) -> int:
+        """Advance x, V, V_prev [n, 2] (scene coordinates [length], [length / s]) in place by one
+        learned step; returns the particles projected out of solids."""
+        spec, dx = self.spec, self.spec.cell_size
+        with timers.section("grid_state"):
+            w = fluid_window(x, dx, self.solid.shape, spec.pad, spec.multiple)
+            origin = np.array([w.i0 * dx, w.j0 * dx])
+            solid_w, rho_solid, rho, p, _ = self._window_arrays(w)
+            np.subtract(x, origin, out=self.x_local)
+            phi, u, u_prev = grid_state(self.x_local, V, V_prev, dx, w, self.buf)
+            ustar = self.buf.views(w)[4]
+        with timers.section("network"):
+            z = torch.from_numpy(network_input(phi, u, u_prev, solid_w, spec.velocity_scale))
+            with torch.inference_mode():
+                r = self.net(z)[0].numpy().astype(np.float64)
+        with timers.section("advection"):
+            bundle_velocities(u, r, self.g, spec, ustar)
+            no_penetration(ustar, solid_w)
+            self.x_start[:] = x
+            for b in range(spec.substeps):
+                gb = ustar[b]
+                advect_rk2(self.x_local, gb, dx, spec.delta, n_parts(max_speed(gb), spec.delta, spec.cfl, dx),
+                           self.mid, self.vel)
+            np.add(self.x_local, origin, out=x)
+            clamps = project(x, self.x_start, self.solid, dx, self.clamped)
+            V_new = (x - self.x_start) / spec.step_seconds
+            if spec.flip > 0.0:
+                np.subtract(self.x_start, origin, out=self.mid)
+                interp_velocity(np.ascontiguousarray(ustar.mean(axis=0) - u), dx, self.mid, self.vel)
+                V_new = (1.0 - spec.flip) * V_new + spec.flip * (V + self.vel)
+        with timers.section("corrector"):
+            if spec.corrector_iterations > 0:
+                np.subtract(x, origin, out=self.x_local)
+                correct_volume(self.x_local, rho_solid, dx, spec.corrector_iterations, spec.corrector_beta,
+                               self.ones, rho, p, self.grad, self.buf.scratch)
+                np.add(self.x_local, origin, out=x)
+                clamps += project(x, self.x_start, self.solid, dx, self.clamped)
+        V_prev[:] = V
+        V[:] = V_new
+        self.cells += w.nx * w.ny
+        self.steps += 1
+        return clamps
