@@ -17,6 +17,7 @@ from nnsph.gridsim.corrector import solid_density
 from nnsph.gridsim.grid import PHI_EMPTY, fluid_window, window_solid
 from nnsph.gridsim.particles import n_parts, project
 from nnsph.gridsim.spec import GridSimSpec
+from nnsph.gridsim.step import gravity_time
 
 
 def bspline(x: torch.Tensor, dx: float, shape: tuple[int, int], grad: bool = False):
@@ -86,9 +87,21 @@ def _project(x: torch.Tensor, x_start: torch.Tensor, solid: np.ndarray, dx: floa
     return x + torch.from_numpy(xd).to(x.dtype) - x.detach(), n
 
 
-def learned_step(net, spec: GridSimSpec, solid: np.ndarray, gravity, x, V, V_prev):
+def extrapolate(phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """`nnsph.gridsim.grid.extrapolate` of u (nx, ny, k) given phi (nx, ny)."""
+    m = (phi > PHI_EMPTY).to(u.dtype)
+    ones = torch.ones(1, 1, 3, 3, dtype=u.dtype)
+    cnt = torch.nn.functional.conv2d(m[None, None], ones, padding=1)[0, 0]
+    k = u.shape[-1]
+    s = torch.nn.functional.conv2d((u * m[..., None]).permute(2, 0, 1)[:, None], ones, padding=1)[:, 0]
+    ext = (s / cnt.clamp(min=1.0)).permute(1, 2, 0)
+    fill = ((m < 0.5) & (cnt > 0.5))[..., None].expand(-1, -1, k)
+    return torch.where(fill, ext, u)
+
+
+def learned_step(net, spec: GridSimSpec, solid: np.ndarray, gravity, x, V, V_prev, first: bool = False):
     """One learned step: (x_new, V_new, clamps, window) for x, V, V_prev [n, 2] tensors in
-    scene coordinates; solid (nx, ny) bool of the scene."""
+    scene coordinates; solid (nx, ny) bool of the scene; first: the run's first step."""
     dx = spec.cell_size
     w = fluid_window(x.detach().numpy(), dx, solid.shape, spec.pad, spec.multiple)
     shape = w.shape
@@ -100,8 +113,8 @@ def learned_step(net, spec: GridSimSpec, solid: np.ndarray, gravity, x, V, V_pre
     acc = p2g(idx, wt, torch.cat([torch.ones_like(x[:, :1]), V, V_prev], 1), ncell)
     phi = acc[:, 0]
     inv = torch.where(phi > PHI_EMPTY, 1.0 / phi.clamp(min=PHI_EMPTY), torch.zeros_like(phi))
-    u = acc[:, 1:3] * inv[:, None]
-    up = acc[:, 3:5] * inv[:, None]
+    uu = extrapolate(phi.reshape(shape), (acc[:, 1:5] * inv[:, None]).reshape(shape + (4,))).reshape(ncell, 4)
+    u, up = uu[:, 0:2], uu[:, 2:4]
     s = torch.from_numpy(solid_w).to(x.dtype)
     vs = 1.0 / spec.velocity_scale
     grid = lambda a: a.reshape(shape)  # noqa: E731
@@ -111,9 +124,9 @@ def learned_step(net, spec: GridSimSpec, solid: np.ndarray, gravity, x, V, V_pre
     B, d, A = spec.substeps, spec.delta, spec.accel_scale
     g = torch.as_tensor(np.asarray(gravity, dtype=np.float64), dtype=x.dtype)
     ug = u.reshape(shape + (2,))
-    b = torch.arange(1, B + 1, dtype=x.dtype)[:, None, None, None]
+    tau = torch.tensor([gravity_time(b, spec, first) for b in range(B)], dtype=x.dtype)[:, None, None, None]
     rb = torch.stack([r[B:], r[:B]], -1)                        # (B, nx, ny, 2): (r_x, r_y)
-    ustar = no_penetration(ug[None] + b * d * g + A * d * rb, s)
+    ustar = no_penetration(ug[None] + tau * g + A * d * rb, s)
     xs = xl
     for k in range(B):
         gk = ustar[k].reshape(ncell, 2)

@@ -12,6 +12,10 @@ for particles with step-average velocity V_p and previous step-average velocity 
     U'_c  = sum_p w_c(x_p) V'_p / phi_c             previous velocity (history)
     s_c   = 1 in solid cells, else 0
 
+Empty nodes next to the fluid get the mean U, U' of their 3 x 3 fluid neighbours
+(`extrapolate`, one layer), so a particle whose stencil moves onto a node it did not splat to
+during advection reads the fluid's velocity there, not zero.
+
 No-penetration on the grid (`no_penetration`): u = 0 in solid cells; a fluid cell with a solid
 neighbour at +x keeps u_x <= 0, at -x u_x >= 0, likewise in y.
 """
@@ -110,6 +114,34 @@ def no_penetration(u, solid):
                     u[k, i, j, 1] = max(u[k, i, j, 1], 0.0)
 
 
+@njit(parallel=True, fastmath=True, cache=True)
+def extrapolate(phi, u, u_prev):
+    """In place: empty nodes (phi <= PHI_EMPTY) with fluid nodes in their 3 x 3 neighbourhood
+    get those nodes' mean U and U' (each fluid node counts once)."""
+    nx, ny = phi.shape
+    for i in prange(nx):
+        for j in range(ny):
+            if phi[i, j] > PHI_EMPTY:
+                continue
+            c = 0
+            a0 = a1 = b0 = b1 = 0.0
+            for di in range(-1, 2):
+                for dj in range(-1, 2):
+                    a = i + di
+                    b = j + dj
+                    if 0 <= a < nx and 0 <= b < ny and phi[a, b] > PHI_EMPTY:
+                        c += 1
+                        a0 += u[a, b, 0]
+                        a1 += u[a, b, 1]
+                        b0 += u_prev[a, b, 0]
+                        b1 += u_prev[a, b, 1]
+            if c > 0:
+                u[i, j, 0] = a0 / c
+                u[i, j, 1] = a1 / c
+                u_prev[i, j, 0] = b0 / c
+                u_prev[i, j, 1] = b1 / c
+
+
 class StateBuffers:
     """Flat buffers for the grid state of any window up to `max_cells` cells, allocated once;
     `views(window)` gives C-contiguous arrays of the window's shape backed by them."""
@@ -145,4 +177,5 @@ def grid_state(x_local: np.ndarray, V: np.ndarray, V_prev: np.ndarray, dx: float
     q[:, 3:5] = V_prev
     splat_bspline(x_local, q, dx, acc, buf.scratch[:, :acc.size], 2)
     normalise_state(acc, phi, u, u_prev)
+    extrapolate(phi, u, u_prev)
     return phi, u, u_prev

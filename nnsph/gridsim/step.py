@@ -5,7 +5,10 @@ For particles at x [n, 2] with step-average velocity V and previous one V' (`nns
 1. window and state phi, U, U', s on it;
 2. network input z = (phi, U_y / v_s, U'_y / v_s, s | U_x / v_s, U'_x / v_s) (mirror-even |
    mirror-odd channels, `nnsph.models.gridnet`), output r_b, b = 1..B;
-3. u*_b = U + b delta g + A delta r_b (gravity explicit, delta = step / B), then no-penetration;
+3. u*_b = U + g ((b - 1/2) delta + c step / 2) + A delta r_b (gravity explicit, delta = step / B;
+   U is the velocity of the middle of the previous step, so the gravity term is exact for a free
+   fall; c = 0 on a run's first step, where V is the instantaneous initial velocity, else 1),
+   then no-penetration;
 4. for b = 1..B: RK2 advection over delta with u*_b (CFL-split), projection out of solids;
 5. V_new = (x_new - x) / step (PIC) blended with V + (mean_b u*_b - U)(x) by `flip` (FLIP);
 6. volume corrector (`nnsph.gridsim.corrector`), projection again; V' <- V, V <- V_new.
@@ -39,12 +42,19 @@ def network_input(phi, u, u_prev, solid_w, v_scale: float) -> np.ndarray:
     return z
 
 
-def bundle_velocities(u, r, g, spec: GridSimSpec, out) -> None:
-    """out (B, nx, ny, 2) = U + b delta g + A delta r_b; r (2B, nx, ny): r_y of b = 1..B, then r_x."""
+def gravity_time(b: int, spec: GridSimSpec, first: bool) -> float:
+    """Time [s] from the velocity U's instant to the middle of sub-step b (0-based)."""
+    return (b + 0.5) * spec.delta + (0.0 if first else 0.5 * spec.step_seconds)
+
+
+def bundle_velocities(u, r, g, spec: GridSimSpec, first: bool, out) -> None:
+    """out (B, nx, ny, 2) = U + g tau_b + A delta r_b (tau_b: `gravity_time`); r (2B, nx, ny):
+    r_y of b = 1..B, then r_x."""
     B, d, A = spec.substeps, spec.delta, spec.accel_scale
     for b in range(B):
-        out[b, ..., 0] = u[..., 0] + (b + 1) * d * g[0] + A * d * r[B + b]
-        out[b, ..., 1] = u[..., 1] + (b + 1) * d * g[1] + A * d * r[b]
+        tau = gravity_time(b, spec, first)
+        out[b, ..., 0] = u[..., 0] + tau * g[0] + A * d * r[B + b]
+        out[b, ..., 1] = u[..., 1] + tau * g[1] + A * d * r[b]
 
 
 class LearnedStep:
@@ -68,6 +78,7 @@ class LearnedStep:
         self.windows: dict = {}
         self.cells = 0  # window cells, summed over steps
         self.steps = 0
+        self.first = True  # the next step is the run's first (V is the initial velocity)
 
     def _window_arrays(self, w):
         key = (w.i0, w.j0, w.nx, w.ny)
@@ -93,7 +104,7 @@ class LearnedStep:
             with torch.inference_mode():
                 r = self.net(z)[0].numpy().astype(np.float64)
         with timers.section("advection"):
-            bundle_velocities(u, r, self.g, spec, ustar)
+            bundle_velocities(u, r, self.g, spec, self.first, ustar)
             no_penetration(ustar, solid_w)
             self.x_start[:] = x
             for b in range(spec.substeps):
@@ -118,4 +129,5 @@ class LearnedStep:
         V[:] = V_new
         self.cells += w.nx * w.ny
         self.steps += 1
+        self.first = False
         return clamps

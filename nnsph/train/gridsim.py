@@ -6,7 +6,8 @@ t = 0..F-1, one frame interval (the learned step, K WCSPH steps) apart, and its 
 
 A sample is a window of S + 1 frames starting at t: the state is x = X_t + noise (N(0,
 noise^2) cells per component), the step-average velocities V = (X_t - X_{t-1}) / step and
-V' = (X_{t-1} - X_{t-2}) / step (the initial velocity, 0, before the first frame). The
+V' = (X_{t-1} - X_{t-2}) / step (the initial velocity, 0, before the first frame; a window
+starting at t = 0 takes the run's first step, `nnsph.gridsim.step`). The
 differentiable step (`nnsph.gridsim.differentiable.learned_step`) is unrolled S = ``unroll``
 times, gradients flowing through the whole unroll; the cost, averaged over the S steps, is
 
@@ -156,7 +157,8 @@ class GridSimTrainer:
         total = torch.zeros((), dtype=torch.float64)
         pos = vol = 0.0
         for s in range(1, cfg.unroll + 1):
-            x, V_new, _, w = learned_step(self.net, self.spec, run.solid, run.gravity, x, V, Vp)
+            x, V_new, _, w = learned_step(self.net, self.spec, run.solid, run.gravity, x, V, Vp,
+                                          first=(t == 0 and s == 1))
             Vp, V = V, V_new
             target = torch.from_numpy(run.X[t + s])
             e_pos = ((x - target) ** 2).sum(1).mean() / dx ** 2

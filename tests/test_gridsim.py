@@ -1,0 +1,178 @@
+"""The learned grid simulator (nnsph.gridsim): transfers, step physics, corrector, network
+symmetry, torch/Numba agreement, model file spec, training and CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from nnsph.cli.main import app
+from nnsph.gridsim.corrector import correct_volume, solid_density
+from nnsph.gridsim.differentiable import learned_step
+from nnsph.gridsim.grid import StateBuffers, Window, fluid_window, grid_state, window_solid
+from nnsph.gridsim.spec import GridSimSpec
+from nnsph.gridsim.step import LearnedStep
+from nnsph.grid.bspline import make_scratch
+from nnsph.models.gridnet import GridNet
+from nnsph.models.modelfile import ModelSpecError
+from nnsph.pressure.factory import pressure_model
+from nnsph.run import simulate
+from nnsph.scene.config import load_scene, scene_from_dict
+from nnsph.scene.seeding import initial_fluid
+from nnsph.train.gridsim import save_gridsim_model
+
+SPEC = GridSimSpec()
+
+
+def _net(seed: int = 0, scale: float = 1.0, zero: bool = False) -> GridNet:
+    torch.manual_seed(seed)
+    net = GridNet(4, 2, SPEC.substeps, SPEC.substeps, SPEC.widths)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(0.0 if zero else scale)
+    return net.eval()
+
+
+def _model_dir(tmp_path, net: GridNet, spec: GridSimSpec = SPEC):
+    save_gridsim_model(tmp_path / "m", net, {"feature_spec": spec.to_json()})
+    return tmp_path / "m"
+
+
+def _box(fluid, cells=(64, 64), obstacles=()):
+    return scene_from_dict({"name": "box", "domain": {"cells": list(cells)}, "fluid": fluid,
+                            "obstacle": list(obstacles)})
+
+
+def _mirror(z: torch.Tensor, n_even: int) -> torch.Tensor:
+    z = z.flip(2)
+    return torch.cat([z[:, :n_even], -z[:, n_even:]], 1)
+
+
+def test_p2g_partition_of_unity_and_uniform_velocity():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(3.0, 29.0, (400, 2))
+    w = fluid_window(x, 1.0, (40, 40), 4, 4)
+    assert w.nx % 4 == 0 and w.ny % 4 == 0
+    buf = StateBuffers(w.nx * w.ny, len(x), 4)
+    V = np.tile([1.5, -2.0], (len(x), 1))
+    phi, u, u_prev = grid_state(x - [w.i0, w.j0], V, 0.5 * V, 1.0, w, buf)
+    assert phi.sum() == pytest.approx(len(x), rel=1e-12)        # mass conservation
+    full = phi > 1e-9
+    np.testing.assert_allclose(u[full], np.broadcast_to([1.5, -2.0], u[full].shape), atol=1e-12)
+    np.testing.assert_allclose(u_prev[full], np.broadcast_to([0.75, -1.0], u[full].shape), atol=1e-12)
+
+
+def test_window_reaching_beyond_the_domain_is_solid():
+    solid = np.zeros((10, 10), bool)
+    s = window_solid(solid, Window(-2, 3, 8, 4))
+    assert s[:2].all() and not s[2:].any()
+
+
+def test_zero_network_fluid_falls_ballistically(tmp_path):
+    scene = _box([{"min": [20.0, 34.0], "max": [40.0, 44.0]}])
+    model = pressure_model(scene, _model_dir(tmp_path, _net(zero=True)))
+    model.spec = model.spec.with_runtime(corrector_iterations=0)
+    x0, _ = initial_fluid(scene)
+    res = simulate(scene, model, frames=31, progress=False)       # 1 s: a 4.9-cell fall, 33 cells above the floor
+    assert res.ok and res.n_clipped == 0
+    for k in (1, 10, 30):
+        t = res.trajectory.times[k]
+        x = res.trajectory.positions[k][res.trajectory.kinds == 0]
+        np.testing.assert_allclose(x[:, 0], x0[:, 0], atol=1e-9)
+        np.testing.assert_allclose(x[:, 1], x0[:, 1] - 0.5 * 9.81 * t * t, atol=1e-9)
+
+
+def test_no_particle_ends_inside_a_solid(tmp_path):
+    scene = load_scene("dam_break")
+    model = pressure_model(scene, _model_dir(tmp_path, _net(seed=3, scale=3.0)))
+    res = simulate(scene, model, frames=40, progress=False)
+    assert res.ok
+    solid = scene.solid_mask()
+    for x in res.trajectory.positions[:, res.trajectory.kinds == 0]:
+        ij = np.floor(x).astype(int)
+        assert not solid[ij[:, 0], ij[:, 1]].any()
+
+
+def _corrector(x, solid_w, iterations=2):
+    scratch = make_scratch(solid_w.shape)
+    rho_s = solid_density(solid_w, 1.0, scratch)
+    n = len(x)
+    correct_volume(x, rho_s, 1.0, iterations, 0.4, np.ones(n), np.zeros(solid_w.shape), np.zeros(solid_w.shape),
+                   np.zeros((n, 2)), scratch)
+
+
+def test_corrector_leaves_a_rest_lattice_and_expands_a_compressed_patch():
+    solid = np.zeros((24, 24))
+    solid[0, :] = solid[-1, :] = solid[:, 0] = 1.0
+    i, j = np.meshgrid(np.arange(1, 23) + 0.5, np.arange(1, 10) + 0.5, indexing="ij")
+    lattice = np.stack([i.ravel(), j.ravel()], 1)                  # one per cell, against floor and walls
+    x = lattice.copy()
+    _corrector(x, solid)
+    np.testing.assert_allclose(x, lattice, atol=1e-12)
+    c = np.array([12.0, 15.0])
+    a, b = np.meshgrid(np.arange(-3, 4), np.arange(-3, 4), indexing="ij")
+    patch = c + 0.6 * np.stack([a.ravel(), b.ravel()], 1)         # 1 / 0.36 = 2.8x the rest density
+    x = patch.copy()
+    _corrector(x, solid, iterations=4)
+    r0 = np.linalg.norm(patch - c, axis=1).mean()
+    assert np.linalg.norm(x - x.mean(0), axis=1).mean() > 1.1 * r0
+
+
+def test_network_is_mirror_equivariant():
+    net = _net(seed=5)
+    z = torch.randn(2, 6, 24, 16, dtype=torch.float32)
+    with torch.no_grad():
+        a, b = net(_mirror(z, 4)), _mirror(net(z), SPEC.substeps)
+    assert b.abs().max() > 1e-2
+    torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+
+
+def test_torch_training_step_agrees_with_the_runtime_step():
+    scene = load_scene("dam_break")
+    x0, _ = initial_fluid(scene)
+    net = _net(seed=2, scale=0.5)
+    rng = np.random.default_rng(0)
+    x = x0 + rng.normal(0, 0.05, x0.shape)
+    V = rng.normal(0, 2.0, x0.shape)
+    Vp = 0.5 * V
+    step = LearnedStep(SPEC, net, scene.solid_mask(), scene.g, len(x))
+    xt, Vt, Vpt = (torch.from_numpy(a.copy()) for a in (x, V, Vp))
+    for k in range(3):
+        step(x, V, Vp)
+        xn, Vn, _, _ = learned_step(net, SPEC, scene.solid_mask(), scene.g, xt, Vt, Vpt, first=k == 0)
+        Vpt, xt, Vt = Vt, xn, Vn
+        np.testing.assert_allclose(x, xt.detach().numpy(), atol=1e-9)
+        np.testing.assert_allclose(V, Vt.detach().numpy(), atol=1e-7)
+    assert np.abs(x - x0).max() > 0.1
+
+
+def test_spec_mismatch_is_refused_with_the_keys(tmp_path):
+    d = _model_dir(tmp_path, _net())
+    with pytest.raises(ModelSpecError, match="cell_size"):
+        pressure_model(load_scene("dam_break", ["domain.cell_size=0.5"]), d)
+    r = CliRunner().invoke(app, ["simulate", "dam_break", "--solver", "neural", "--model", str(d),
+                                 "--set", "time.fps=25", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 2 and "step_seconds" in r.output
+
+
+def test_train_gridsim_cli_then_simulate(tmp_path):
+    cfg = tmp_path / "g.toml"
+    cfg.write_text('name = "g"\nsamples = "frames"\nparticles = true\nframes = 6\n'
+                   '[[source]]\nrandom_scenes = 3\nseed = 7\n')
+    runner = CliRunner()
+    r = runner.invoke(app, ["generate", str(cfg), "--out", str(tmp_path / "data"), "--workers", "0"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["train", str(tmp_path / "data"), "--arch", "gridsim", "--out", str(tmp_path / "model"),
+                            "--epochs", "1", "--set", "steps_per_epoch=2", "--set", "test_samples=1",
+                            "--set", "unroll=2", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["simulate", "dam_break", "--solver", "neural", "--model", str(tmp_path / "model"),
+                            "--frames", "3", "--quiet", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 0, r.output
+    from nnsph.io.trajectory import read_trajectory
+
+    traj = read_trajectory(tmp_path / "run" / "trajectory.h5")
+    np.testing.assert_allclose(traj.times, np.arange(3) / 30.0)
+    assert traj.attrs["status"] == "ok" and traj.attrs["solver"] == "gridsim"
