@@ -132,7 +132,15 @@ def evaluate_command(
 
 
 def print_bench(console: Console, r: dict) -> None:
-    """Table 6.1 layout: WCSPH and model operations side by side with the thesis's numbers."""
+    """Table 6.1 layout: WCSPH and model operations side by side with the thesis's numbers (a
+    frame model: whole-run speed of both)."""
+    if r.get("kind") == "frames":
+        w, m = r["wcsph"], r["model"]
+        console.print(f"{r['scene']}: {r['n_fluid']} fluid particles, {w['frames']} frames; WCSPH {w['ms_per_frame']:.2f} "
+                      f"ms/frame ({w['sim_seconds_per_wall_second']:.3f} simulated s per wall s), {r['solver']} "
+                      f"{m['ms_per_frame']:.2f} ms/frame ({m['sim_seconds_per_wall_second']:.3f}); speed-up "
+                      f"[bold]{r['speedup']:.2f}x[/bold] ({r['cpu']})", highlight=False)
+        return
     th = r["thesis"]
     t = Table("WCSPH", "ms", "thesis", "model" if r["solver"] == "neural" else r["solver"], "ms", "thesis",
               title=f"{r['scene']}: {r['n_fluid']} fluid particles, grid {r['grid'][0]}x{r['grid'][1]}, "

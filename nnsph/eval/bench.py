@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from nnsph.io.atomic import write_json
+from nnsph.pressure.base import FrameModel
 from nnsph.pressure.factory import pressure_model as make_pressure_model
 from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.run import set_threads
@@ -134,6 +135,10 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     whole_run = warmup + steps >= total
     try:
         pressure_model = make_pressure_model(scene, model, backend)
+        if isinstance(pressure_model, FrameModel):  # no per-step operations: whole-run speed instead
+            from nnsph.gridsim.bench import frame_bench
+
+            return frame_bench(scene, pressure_model, None if steps is None or whole_run else steps, threads)
         runs = _interleaved_runs(scene, {"wcsph": (WCSPHPressure(fuse=False), None),
                                          "neural": (pressure_model, None),
                                          "wcsph_whole": (WCSPHPressure(fuse=False), WHOLE),
