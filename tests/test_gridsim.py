@@ -176,3 +176,11 @@ def test_train_gridsim_cli_then_simulate(tmp_path):
     traj = read_trajectory(tmp_path / "run" / "trajectory.h5")
     np.testing.assert_allclose(traj.times, np.arange(3) / 30.0)
     assert traj.attrs["status"] == "ok" and traj.attrs["solver"] == "gridsim"
+
+
+def test_bench_of_a_frame_model_times_whole_runs(tmp_path):
+    from nnsph.eval.bench import bench
+
+    r = bench(load_scene("falling_fluid"), str(_model_dir(tmp_path, _net(zero=True))), steps=4, threads=1)
+    assert r["kind"] == "frames" and r["model"]["frames"] == 4 and r["wcsph"]["frames"] == 4
+    assert r["wcsph"]["status"] == "ok" and r["model"]["status"] == "ok" and r["speedup"] > 0
