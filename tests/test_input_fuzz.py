@@ -23,7 +23,7 @@ SCENE_KEYS = {"name", "domain", "cells", "cell_size", "wall", "fluid", "min", "m
               "boundary", "time", "dt", "frames", "fps", "cfl"}
 CONFIG_KEYS = {"name", "pressure_source", "samples", "position_noise", "frames", "p0", "source", "scene",
                "random_falling", "seed", "augment", "rotations", "gravity_multipliers", "split", "test_fraction",
-               "test_sims"}
+               "test_sims", "random_scenes", "fps", "particles"}
 FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 scalars = st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
@@ -151,7 +151,7 @@ def test_mutated_generation_configs_load_or_are_rejected_naming_file_and_key(tmp
     else:
         for path, v in _leaves(data):  # no boolean or string stood for a number
             keys = [k for k in path if isinstance(k, str)]
-            assert not isinstance(v, bool) and (not isinstance(v, str) or keys[-1] in
+            assert (not isinstance(v, bool) or keys[-1] == "particles") and (not isinstance(v, str) or keys[-1] in
                                                 {"name", "pressure_source", "samples", "p0", "scene"}), path
         assert all(math.isfinite(g) and type(g) is float for g in cfg.augment.gravity_multipliers)
         assert all(type(r) is int for r in cfg.augment.rotations)

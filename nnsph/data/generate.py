@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
 import nnsph
 from nnsph.data.dataset import DatasetError, read_metadata, write_metadata, write_shard
@@ -108,7 +108,7 @@ class GenerateConfig(_Strict):
     frames: Integer | None = Field(None, ge=1, le=100_000, description="override every scene's frame count")
     fps: Number | None = Field(None, gt=0, le=10_000, description="override every scene's frame rate")
     # whole-frame samples also store every frame's fluid positions and velocities (unrotated only)
-    particles: bool = False
+    particles: StrictBool = False
     p0: Number | Literal["auto"] = "auto"   # pseudo-pressure stiffness; auto: Tait B of the first source
     source: tuple[Source, ...] = Field(..., min_length=1)
     augment: Augment = Augment()
