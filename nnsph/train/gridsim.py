@@ -53,14 +53,15 @@ class GridSimConfig:
     learning_rate: float = 2e-3
     lr_end: float = 0.05
     volume_weight: float = 1.0
-    widths: tuple[int, ...] = (8, 16, 32)
-    substeps: int = 4
-    accel_scale: float = 200.0
-    velocity_scale: float = 10.0
-    pad: int = 4
-    flip: float = 0.0
-    corrector_iterations: int = 2
-    corrector_beta: float = 0.4
+    # the model's run-time spec, its defaults from `GridSimSpec` (one place)
+    widths: tuple[int, ...] = GridSimSpec.widths
+    substeps: int = GridSimSpec.substeps
+    accel_scale: float = GridSimSpec.accel_scale
+    velocity_scale: float = GridSimSpec.velocity_scale
+    pad: int = GridSimSpec.pad
+    flip: float = GridSimSpec.flip
+    corrector_iterations: int = GridSimSpec.corrector_iterations
+    corrector_beta: float = GridSimSpec.corrector_beta
     test_samples: int = 48
     seed: int = 0
 
