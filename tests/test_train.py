@@ -307,3 +307,14 @@ def test_cli_bad_dataset_exits_like_dataset_info(tmp_path):
     trained = runner.invoke(app, ["train", str(bad), "--out", str(tmp_path / "m"), "--no-progress"])
     assert info.exit_code == trained.exit_code == 2
     assert "invalid JSON" in info.output and "invalid JSON" in trained.output
+
+
+def test_set_parses_a_tuple_in_any_common_spelling_and_names_the_syntax():
+    import typer
+
+    from nnsph.cli.train import _parse_value
+
+    for text in ("8,16,32,64", "[8, 16, 32, 64]", "(8, 16, 32, 64)"):
+        assert _parse_value("widths", text, (8, 16, 32)) == (8, 16, 32, 64)
+    with pytest.raises(typer.BadParameter, match=r"widths=a,b: expected a value like 8,16,32"):
+        _parse_value("widths", "a,b", (8, 16, 32))

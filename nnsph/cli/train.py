@@ -43,12 +43,13 @@ def _parse_value(key: str, text: str, like: Any) -> Any:
             if text.lower() not in ("true", "false", "1", "0"):
                 raise ValueError
             return text.lower() in ("true", "1")
-        if isinstance(like, tuple):
+        if isinstance(like, tuple):  # 8,16,32 or [8, 16, 32] or (8, 16, 32)
             kind = type(like[0]) if like else float
-            return tuple(kind(s) for s in text.split(",") if s.strip())
+            return tuple(kind(s) for s in text.strip().strip("[]()").split(",") if s.strip())
         return type(like)(text) if like is not None else text
     except ValueError:
-        raise typer.BadParameter(f"--set {key}={text}: expected a value like {like!r}") from None
+        example = ",".join(map(str, like)) if isinstance(like, tuple) else repr(like)
+        raise typer.BadParameter(f"--set {key}={text}: expected a value like {example}") from None
 
 
 def _config(arch, base, named: dict[str, Any], sets: list[str]):
