@@ -9,7 +9,7 @@ import torch
 from typer.testing import CliRunner
 
 from nnsph.cli.main import app
-from nnsph.gridsim.corrector import correct_volume, solid_density
+from nnsph.gridsim.corrector import apply_walls, correct_volume, solid_density, wall_stencil
 from nnsph.gridsim.differentiable import learned_step
 from nnsph.gridsim.grid import StateBuffers, Window, fluid_window, grid_state, window_solid
 from nnsph.gridsim.spec import GridSimSpec
@@ -95,12 +95,43 @@ def test_no_particle_ends_inside_a_solid(tmp_path):
         assert not solid[ij[:, 0], ij[:, 1]].any()
 
 
-def _corrector(x, solid_w, iterations=2):
+def _corrector(x, solid_w, iterations=2, walls="neumann"):
     scratch = make_scratch(solid_w.shape)
     rho_s = solid_density(solid_w, 1.0, scratch)
     n = len(x)
     correct_volume(x, rho_s, 1.0, iterations, 0.4, np.ones(n), np.zeros(solid_w.shape), np.zeros(solid_w.shape),
-                   np.zeros((n, 2)), scratch)
+                   np.zeros((n, 2)), scratch, wall_stencil(solid_w, walls))
+
+
+def test_wall_stencil_mirrors_the_open_neighbours_into_solid_cells():
+    solid = np.zeros((4, 3))
+    solid[0, :] = solid[:, 0] = 1.0            # a wall at i = 0 and a floor at j = 0
+    p = np.arange(12, dtype=float) ** 2
+    out = np.empty(12)
+    apply_walls(p, *wall_stencil(solid, "neumann"), out)
+    P, O = p.reshape(4, 3), out.reshape(4, 3)
+    np.testing.assert_array_equal(O[1:, 1:], P[1:, 1:])                  # open cells keep their value
+    assert O[0, 2] == P[1, 2] and O[2, 0] == P[2, 1] and O[3, 0] == P[3, 1]  # one open neighbour: its value
+    assert O[0, 1] == P[1, 1] and O[1, 0] == P[1, 1] and O[0, 0] == 0.0    # the corner has no open neighbour
+    apply_walls(p, *wall_stencil(solid, "density"), out)
+    np.testing.assert_array_equal(out, p)
+
+
+def test_corrector_spreads_a_compressed_layer_along_the_floor_not_into_it():
+    """A layer squeezed to 0.6 cells between particles on a one-cell floor: with the Neumann wall
+    condition no shift ends in the floor; a solid cell's own (lower) compression pushes into it."""
+    solid = np.zeros((24, 16))
+    solid[0, :] = solid[-1, :] = solid[:, 0] = 1.0
+    i, j = np.meshgrid(np.arange(6, 18) + 0.5, 1.05 + 0.6 * np.arange(6), indexing="ij")
+    layer = np.stack([i.ravel(), j.ravel()], 1)
+    into = {}
+    for walls in ("neumann", "density"):
+        x = layer.copy()
+        _corrector(x, solid, iterations=4, walls=walls)
+        ij = np.floor(x).astype(int)
+        into[walls] = int(solid[ij[:, 0], ij[:, 1]].sum())
+        assert x[:, 1].mean() > layer[:, 1].mean() + 0.05  # the layer expands upwards either way
+    assert into["neumann"] == 0 and into["density"] > 0, into
 
 
 def test_corrector_leaves_a_rest_lattice_and_expands_a_compressed_patch():

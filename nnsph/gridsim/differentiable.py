@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from nnsph.gridsim.corrector import solid_density
+from nnsph.gridsim.corrector import solid_density, wall_stencil
 from nnsph.gridsim.grid import PHI_EMPTY, fluid_window, window_solid
 from nnsph.gridsim.particles import n_parts, project
 from nnsph.gridsim.spec import GridSimSpec
@@ -143,11 +143,13 @@ def learned_step(net, spec: GridSimSpec, solid: np.ndarray, gravity, x, V, V_pre
     if spec.corrector_iterations > 0:
         from nnsph.grid.bspline import make_scratch
         rho_solid = torch.from_numpy(solid_density(solid_w, dx, make_scratch(shape))).to(x.dtype).reshape(-1)
+        nbr, wall_wt = (torch.from_numpy(a) for a in wall_stencil(solid_w, spec.corrector_walls))
+        wall_wt = wall_wt.to(x.dtype)
         xl2 = x_new - origin
         for _ in range(spec.corrector_iterations):
             idx, wt, gw = bspline(xl2, dx, shape, grad=True)
             rho = p2g(idx, wt, torch.ones_like(xl2[:, :1]), ncell)[:, 0]
-            p = torch.clamp(rho + rho_solid - 1.0, min=0.0)
+            p = (wall_wt * torch.clamp(rho + rho_solid - 1.0, min=0.0)[nbr]).sum(1)  # walls: dp/dn = 0
             grad = (gw * p[idx][:, :, None]).sum(1)
             xl2 = xl2 - spec.corrector_beta * grad
         x_new, more = _project(xl2 + origin, x, solid, dx)

@@ -24,7 +24,8 @@ class GridSimSpec:
     divides the input velocities; pad [cells] around the fluid's bounding box; multiple: window
     sizes are multiples of it (the U-Net's pooling); flip: FLIP fraction (0: PIC); cfl: most
     cells a particle moves per advection sub-step; corrector_iterations and corrector_beta
-    [cells^2] of the volume corrector (0 iterations: off)."""
+    [cells^2] of the volume corrector (0 iterations: off), corrector_walls its wall condition
+    ("neumann" or "density", `nnsph.gridsim.corrector`)."""
 
     cell_size: float = 1.0
     kernel: str = KERNEL
@@ -40,6 +41,7 @@ class GridSimSpec:
     cfl: float = 0.5
     corrector_iterations: int = 2
     corrector_beta: float = 0.4
+    corrector_walls: str = "neumann"
     widths: tuple[int, ...] = (8, 16, 32)
     even_inputs: tuple[str, ...] = EVEN_INPUTS
     odd_inputs: tuple[str, ...] = ODD_INPUTS
@@ -63,7 +65,7 @@ class GridSimSpec:
 
     def with_runtime(self, **changes) -> "GridSimSpec":
         """A copy with run-time options changed (flip, cfl, corrector_*): ablations."""
-        bad = sorted(set(changes) - {"flip", "cfl", "corrector_iterations", "corrector_beta"})
+        bad = sorted(set(changes) - {"flip", "cfl", "corrector_iterations", "corrector_beta", "corrector_walls"})
         if bad:
             raise ValueError(f"{bad} are not run-time options of a trained model")
         d = asdict(self)

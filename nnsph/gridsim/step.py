@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from nnsph.gridsim.corrector import correct_volume, solid_density
+from nnsph.gridsim.corrector import correct_volume, solid_density, wall_stencil
 from nnsph.gridsim.grid import StateBuffers, fluid_window, grid_state, no_penetration, window_solid
 from nnsph.gridsim.particles import advect_rk2, interp_velocity, max_speed, n_parts, project
 from nnsph.gridsim.spec import GridSimSpec
@@ -85,7 +85,7 @@ class LearnedStep:
         if key not in self.windows:
             sw = window_solid(self.solid, w)
             self.windows[key] = (sw, solid_density(sw, self.spec.cell_size, self.buf.scratch),
-                                 np.zeros(w.shape), np.zeros(w.shape), np.zeros((2,) + w.shape + (2,)))
+                                 np.zeros(w.shape), np.zeros(w.shape), wall_stencil(sw, self.spec.corrector_walls))
         return self.windows[key]
 
     def __call__(self, x: np.ndarray, V: np.ndarray, V_prev: np.ndarray, timers: Timers = OFF) -> int:
@@ -95,7 +95,7 @@ class LearnedStep:
         with timers.section("grid_state"):
             w = fluid_window(x, dx, self.solid.shape, spec.pad, spec.multiple)
             origin = np.array([w.i0 * dx, w.j0 * dx])
-            solid_w, rho_solid, rho, p, _ = self._window_arrays(w)
+            solid_w, rho_solid, rho, p, stencil = self._window_arrays(w)
             np.subtract(x, origin, out=self.x_local)
             phi, u, u_prev = grid_state(self.x_local, V, V_prev, dx, w, self.buf)
             ustar = self.buf.views(w)[4]
@@ -122,7 +122,7 @@ class LearnedStep:
             if spec.corrector_iterations > 0:
                 np.subtract(x, origin, out=self.x_local)
                 correct_volume(self.x_local, rho_solid, dx, spec.corrector_iterations, spec.corrector_beta,
-                               self.ones, rho, p, self.grad, self.buf.scratch)
+                               self.ones, rho, p, self.grad, self.buf.scratch, stencil)
                 np.add(self.x_local, origin, out=x)
                 clamps += project(x, self.x_start, self.solid, dx, self.clamped)
         V_prev[:] = V

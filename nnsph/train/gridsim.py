@@ -62,6 +62,7 @@ class GridSimConfig:
     flip: float = GridSimSpec.flip
     corrector_iterations: int = GridSimSpec.corrector_iterations
     corrector_beta: float = GridSimSpec.corrector_beta
+    corrector_walls: str = GridSimSpec.corrector_walls
     test_samples: int = 48
     seed: int = 0
 
@@ -131,7 +132,8 @@ class GridSimTrainer:
                                 velocity_scale=config.velocity_scale, pad=config.pad,
                                 multiple=2 ** (len(config.widths) - 1), flip=config.flip,
                                 corrector_iterations=config.corrector_iterations,
-                                corrector_beta=config.corrector_beta, widths=tuple(config.widths))
+                                corrector_beta=config.corrector_beta, corrector_walls=config.corrector_walls,
+                                widths=tuple(config.widths))
         test = set(choose_test_sims(np.arange(len(self.runs)), self.meta))
         S = config.unroll
         self.train_ids = [k for k in range(len(self.runs)) if k not in test and self.runs[k].X.shape[0] > S]
