@@ -1,7 +1,7 @@
 """Speed of the learned grid simulator against WCSPH: simulated seconds per wall second over
 whole runs (start-up excluded), both in this process, one after the other.
 
-    python benchmarks/gridsim.py --model MODEL_DIR [--frames-20k 90] [--threads 1]
+    python benchmarks/gridsim.py [--model gridsim|MODEL_DIR] [--frames-20k 90] [--threads 1]
                                  [--out benchmarks/results/gridsim.json]
 
 Scenes: the thesis dam break (512 particles, 300 frames) and a ~20k-particle dam break
@@ -26,7 +26,7 @@ SCENE_20K = Path(__file__).resolve().parents[1] / "docs" / "gridsim" / "scenes" 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", required=True)
+    ap.add_argument("--model", default="gridsim", help="model folder or bundled model (default: gridsim)")
     ap.add_argument("--frames", type=int, default=None, help="frames of the thesis dam break (default 300)")
     ap.add_argument("--frames-20k", type=int, default=90)
     ap.add_argument("--threads", type=int, default=1)

@@ -1,8 +1,14 @@
-"""`make demo`: the bundled dam break with the bundled neural model and with WCSPH.
+"""`make demo`: the bundled dam break run by WCSPH, the learned grid simulator and thesis model 3.
 
-Writes OUT/ with the side-by-side video (WCSPH | neural), a frame strip, metrics.json, the
-per-operation timing table (thesis Table 6.1) and both trajectories, then prints a
-five-line summary. Without a bundled model it runs and renders WCSPH alone.
+Writes OUT/:
+- side_by_side.mp4: WCSPH | gridsim | thesis, member 0 of each;
+- strips_dam_break.png: every 40th frame of the same runs, one row per solver;
+- comparison.md / comparison.json: K-member ensembles of each model against K WCSPH members,
+  with the quality bars of docs/quality_bars.md (WCSPH's member-to-member distance as tolerance);
+- speed.json: the learned grid simulator's simulated seconds per wall second against WCSPH's;
+- timing.md / timing.json: thesis Table 6.1, thesis model 3's pressure-force time per step;
+- runs/: every member's scene.toml and trajectory.h5;
+then prints a short summary with the bars. Without bundled models it runs WCSPH alone.
 """
 
 from __future__ import annotations
@@ -11,45 +17,80 @@ from pathlib import Path
 
 from rich.console import Console
 
-from nnsph.io.atomic import write_text
+from nnsph.io.atomic import write_json, write_text
 from nnsph.scene.config import load_scene
 
+SCENE = "dam_break"
+LABELS = {"WCSPH": "WCSPH", "gridsim": "gridsim (default)", "thesis": "thesis model 3"}
 
-def run_demo(out: Path, frames: int | None = None, console: Console | None = None,
-             bench_steps: int | None = None) -> dict:
-    from nnsph.eval.bench import bench
-    from nnsph.eval.runs import evaluate
-    from nnsph.pressure.factory import bundled_model_path, pressure_model
+
+def run_demo(out: Path, frames: int | None = None, console: Console | None = None, ensemble: int = 4,
+             workers: int | None = None, bench_steps: int | None = None) -> dict:
+    """Run the demo into `out` (see the module docstring); returns {"comparison", "speed", "timing"}.
+
+    frames: shorten every run (tests); ensemble: members K per solver; workers: processes for
+    the member runs (default one per core)."""
+    from nnsph.eval.bars import BAR_NAMES
+    from nnsph.eval.compare import REFERENCE, compare, run_dir
+    from nnsph.io.trajectory import read_trajectory
+    from nnsph.pressure.factory import BUNDLED, GRIDSIM, THESIS, bundled_model_path
+    from nnsph.render import render_videos
 
     console = console or Console()
     out = Path(out)
-    scene = load_scene("dam_break")
-    if not bundled_model_path().is_file():
-        return _wcsph_only(scene, out, frames, console)
-    report = evaluate(scene, pressure_model(scene), out, frames=frames, video=True)
-    # Table 6.1 is the mean per step over the run (its first `frames` frames when shortened)
-    timing = bench(load_scene("dam_break", [f"time.frames={frames}"]) if frames else scene, None, steps=bench_steps)
-    _write_timing(out, timing)
-    m, r = report["model"], report["reference"]
-    run = report["run"]
-    lines = [
-        f"nnsph demo: dam break, {run['n_fluid']} fluid particles, {m['n_frames']} frames; files in {out}/",
-        f"  video {out / 'side_by_side.mp4'} | strip {out / 'strip_pair.png'} | metrics {out / 'metrics.json'} | timing {out / 'timing.md'}",
-        f"  pressure-force time per step ({timing['window']}): neural {timing['neural']['overall']:.3f} ms vs WCSPH "
-        f"{timing['wcsph']['overall']:.3f} ms = {timing['ratio']:.2f}x (thesis: 3.98x)",
-        (f"  front deviation from WCSPH {report['front_deviation']:.1%}; mean compression neural "
-         f"{m['density_error_mean']:.2e} vs WCSPH {r['density_error_mean']:.2e}" if m["status"] == "ok"
-         else "  the neural run failed and is not rated (its metrics are null)"),
-        f"  particles in solids {m['in_solids']}, escaped {m['escaped']}; neural run status: {m['status']}",
-    ]
+    scene = load_scene(SCENE, [f"time.frames={frames}"] if frames else [])
+    models = {name: name for name in (GRIDSIM, THESIS) if name in BUNDLED and bundled_model_path(name).is_file()}
+    if not models:
+        return _wcsph_only(scene, out, console)
+    command = "nnsph demo" + (f" --frames {frames}" if frames else "")
+    result = compare(models, {scene.name: scene}, out, ensemble=ensemble, workers=workers, command=command)
+    names = [REFERENCE, *models]
+    trajs = [read_trajectory(run_dir(out, scene.name, name, 0)) for name in names]
+    video = render_videos(trajs, [LABELS.get(n, n) for n in names], out / "side_by_side.mp4", fps=scene.time.fps)
+    speed = _speed(scene, out) if GRIDSIM in models else None
+    timing = _timing(scene, out, bench_steps) if THESIS in models else None
+
+    entry = result["results"][scene.name]
+    lines = [f"nnsph demo: dam break, {trajs[0].fluid.sum()} fluid particles, {trajs[0].n_frames} frames, "
+             f"{ensemble} nudged members per solver; files in {out}/",
+             f"  video {video.name} ({' | '.join(names)}) | strips {result['figures'][0]} | "
+             f"bars comparison.md | speed.json | timing.md"]
+    lines.append(f"  quality bars passed (docs/quality_bars.md; tolerance: WCSPH's own member-to-member distance):")
+    for name in models:
+        bars = entry["models"][name]["bars"]
+        passed = sum(b["pass"] is True for b in bars.values())
+        failed = [f"{k} {_fmt(bars[k]['value'])} > {_fmt(bars[k]['limit'])}" if k != "nn_distance_q05"
+                  else f"{k} {_fmt(bars[k]['value'])} < {_fmt(bars[k]['limit'])}"
+                  for k in BAR_NAMES if k in bars and bars[k]["pass"] is False]
+        lines.append(f"    {LABELS.get(name, name):18s} {passed}/{len(bars)}" + (f"; fails {', '.join(failed)}" if failed else ""))
+    if speed is not None:
+        lines.append(f"  speed, simulated s per wall s (one thread, whole run): WCSPH "
+                     f"{speed['wcsph']['sim_seconds_per_wall_second']:.2f}, gridsim "
+                     f"{speed['model']['sim_seconds_per_wall_second']:.2f} = {speed['speedup']:.1f}x WCSPH")
+    if timing is not None:
+        lines.append(f"  thesis model 3 pressure-force time per step ({timing['window']}): {timing['ratio']:.2f}x "
+                     f"WCSPH (thesis: 3.98x)")
     for line in lines:
         console.print(line, highlight=False)
-    return {"report": report, "timing": timing}
+    return {"comparison": result, "speed": speed, "timing": timing}
 
 
-def _write_timing(out: Path, t: dict) -> Path:
-    from nnsph.eval.bench import write_bench_json
+def _speed(scene, out: Path) -> dict:
+    """speed.json: WCSPH and the bundled grid simulator over the whole run, one thread each."""
+    from nnsph.gridsim.bench import frame_bench
+    from nnsph.pressure.factory import GRIDSIM, pressure_model
 
+    speed = frame_bench(scene, pressure_model(scene, GRIDSIM), threads=1)
+    write_json(out / "speed.json", speed)
+    return speed
+
+
+def _timing(scene, out: Path, bench_steps: int | None) -> dict:
+    """timing.md / timing.json: thesis Table 6.1 with thesis model 3."""
+    from nnsph.eval.bench import bench, write_bench_json
+    from nnsph.pressure.factory import THESIS
+
+    t = bench(scene, THESIS, steps=bench_steps)
     write_bench_json(out / "timing.json", t)
     rows = ["| operation | WCSPH ms | thesis ms | | operation | neural ms | thesis ms |", "|---|---|---|---|---|---|---|"]
     w, n = list(t["wcsph"].items()), list(t["neural"].items())
@@ -64,17 +105,22 @@ def _write_timing(out: Path, t: dict) -> Path:
                 f"{t['threads']} thread(s); mean per step over {t.get('window', 'the timed steps')} "
                 f"({t['steps']['wcsph']} steps); operation rows timed one by one, overall by one timer around "
                 "the whole call in separate interleaved runs\n")
-    return write_text(out / "timing.md", "\n".join(rows))
+    write_text(out / "timing.md", "\n".join(rows))
+    return t
 
 
-def _wcsph_only(scene, out: Path, frames, console: Console) -> dict:
+def _fmt(v) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def _wcsph_only(scene, out: Path, console: Console) -> dict:
     from nnsph.render import render_strip, render_video
     from nnsph.run import simulate, write_run
 
-    res = simulate(scene, frames=frames)
+    res = simulate(scene)
     traj_path = write_run(out, scene, res)
     strip = render_strip(res.trajectory, out / "strip.png", every=40 if res.trajectory.n_frames > 80 else 1)
     video = render_video(res.trajectory, out / "dam_break.mp4", fps=scene.time.fps)
-    console.print(f"nnsph demo (no bundled model yet: WCSPH only): {res.trajectory.n_frames} frames, "
+    console.print(f"nnsph demo (no bundled model: WCSPH only): {res.trajectory.n_frames} frames, "
                   f"{res.steps_per_s:.0f} steps/s, status {res.status}\n  {traj_path}\n  {video}\n  {strip}")
     return {"trajectory": traj_path, "video": video, "strip": strip}

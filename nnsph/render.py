@@ -62,9 +62,23 @@ def particle_spacing(traj: Trajectory) -> float:
     return float(np.sqrt(area / len(x)))
 
 
-def _pressure_norm(traj: Trajectory, frames: Sequence[int]) -> Normalize:
-    """Shared colour scale: the PERCENTILES of the fluid pressures in `frames`."""
-    p = traj.pressures[np.asarray(frames)][:, traj.fluid]
+def color_quantity(trajs: Sequence[Trajectory]) -> str:
+    """"pressure" when every run records fluid pressures, else "speed" (a frame model such as the
+    learned grid simulator has no particle pressure: all runs of one figure are then coloured by
+    speed, so no panel stands out by its colour alone)."""
+    return "pressure" if all(np.any(t.pressures[:, t.fluid] != 0.0) for t in trajs) else "speed"
+
+
+def _values(traj: Trajectory, k, quantity: str) -> np.ndarray:
+    """Fluid pressures [pressure] or speeds [length / s] of frame(s) k."""
+    if quantity == "pressure":
+        return traj.pressures[k][..., traj.fluid]
+    return np.linalg.norm(traj.velocities[k][..., traj.fluid, :], axis=-1)
+
+
+def _pressure_norm(traj: Trajectory, frames: Sequence[int], quantity: str = "pressure") -> Normalize:
+    """Shared colour scale: the PERCENTILES of the fluid pressures (or speeds) in `frames`."""
+    p = _values(traj, np.asarray(frames), quantity)
     p = p[np.isfinite(p)]
     lo, hi = np.percentile(p, PERCENTILES) if p.size else (0.0, 1.0)
     return Normalize(float(lo), float(hi) if hi > lo else float(lo) + 1.0)
@@ -83,10 +97,10 @@ class _Panel:
     """One axes showing one frame of a trajectory at a time."""
 
     def __init__(self, ax, traj: Trajectory, norm: Normalize, cmap: str, label: str | None = None,
-                 fontsize: float = 7, fast: bool = False):
+                 fontsize: float = 7, fast: bool = False, quantity: str = "pressure"):
         """`fast` (videos): hexagon dots, which look like discs at video sizes but draw faster,
-        and labels without a backing box."""
-        self.traj = traj
+        and labels without a backing box; quantity: the dots' colour, "pressure" or "speed"."""
+        self.traj, self.quantity = traj, quantity
         self.fluid = traj.fluid
         x0, x1, y0, y1 = extent = domain_extent(traj)
         ax.set_xlim(x0, x1)
@@ -109,7 +123,7 @@ class _Panel:
             ax.scatter(xb[:, 0], xb[:, 1], s=diameter**2, marker="s", c=SOLID_COLOR, linewidths=0)
         first = traj.positions[0, self.fluid]
         self.dots = ax.scatter(
-            first[:, 0], first[:, 1], c=traj.pressures[0, self.fluid], s=(0.9 * diameter) ** 2,
+            first[:, 0], first[:, 1], c=_values(traj, 0, quantity), s=(0.9 * diameter) ** 2,
             marker="h" if fast else "o", cmap=cmap, norm=norm, linewidths=0,
         )
         box = None if fast else {"facecolor": "white", "alpha": 0.7, "linewidth": 0, "pad": 1.5}
@@ -131,7 +145,7 @@ class _Panel:
             return
         self.dots.set_visible(True)
         self.dots.set_offsets(self.traj.positions[k, self.fluid])
-        self.dots.set_array(self.traj.pressures[k, self.fluid])
+        self.dots.set_array(_values(self.traj, k, self.quantity))
         self.text.set_text(f"frame {k}\nt = {self.traj.times[k]:.2f} s")
 
 
@@ -146,7 +160,8 @@ def _strip(rows: Sequence[tuple[Trajectory, str | None]], path_png, every: int, 
     for traj, _ in rows:
         _check(traj)
     frames = list(range(0, ref.n_frames, every))[:max_panels]
-    norm = _pressure_norm(ref, frames)
+    quantity = color_quantity([traj for traj, _ in rows])
+    norm = _pressure_norm(ref, frames, quantity)
     labelled = any(label for _, label in rows)
     left = LABEL_IN if labelled else 0.0
     top = TITLE_IN if title else 0.0
@@ -159,7 +174,7 @@ def _strip(rows: Sequence[tuple[Trajectory, str | None]], path_png, every: int, 
         for c, k in enumerate(frames):
             x = left + c * (STRIP_PANEL_IN + GAP_IN) + GAP_IN
             ax = fig.add_axes((x / width, bottom / height, STRIP_PANEL_IN / width, STRIP_PANEL_IN / height))
-            _Panel(ax, traj, norm, cmap).show(k)
+            _Panel(ax, traj, norm, cmap, quantity=quantity).show(k)
         if label:
             fig.text(0.5 * LABEL_IN / width, (bottom + 0.5 * STRIP_PANEL_IN) / height, label,
                      rotation=90, ha="center", va="center", fontsize=9, weight="bold")
@@ -167,7 +182,8 @@ def _strip(rows: Sequence[tuple[Trajectory, str | None]], path_png, every: int, 
     cax = fig.add_axes((cax_x / width, 0.08, 0.12 / width, 0.78 - top / height))
     ticks = ScalarFormatter(useMathText=True)
     ticks.set_powerlimits((-2, 3))  # pressures reach 1e5 and more: keep the labels narrow
-    fig.colorbar(ScalarMappable(norm, cmap), cax=cax, format=ticks).set_label("pressure", fontsize=8)
+    fig.colorbar(ScalarMappable(norm, cmap), cax=cax, format=ticks).set_label(
+        "pressure" if quantity == "pressure" else "speed [length/s]", fontsize=8)
     cax.tick_params(labelsize=7)
     cax.yaxis.get_offset_text().set(fontsize=7, horizontalalignment="left")
     if title:
@@ -223,14 +239,15 @@ def _video(trajs: Sequence[Trajectory], labels: Sequence[str | None], path, fps:
     suffix = path.suffix.lower()
     if suffix not in (".mp4", ".gif"):
         raise ValueError(f"{path}: video must be .mp4 or .gif")
-    norm = _pressure_norm(trajs[0], _sample_frames(trajs[0].n_frames))
+    quantity = color_quantity(trajs)
+    norm = _pressure_norm(trajs[0], _sample_frames(trajs[0].n_frames), quantity)
     n = len(trajs)
     fig = Figure(figsize=(n * VIDEO_PANEL_IN, VIDEO_PANEL_IN), dpi=DPI)
     canvas = FigureCanvasAgg(fig)
     panels = []
     for i, (traj, label) in enumerate(zip(trajs, labels)):
         ax = fig.add_axes((i / n + 0.005, 0.005, 1 / n - 0.01, 0.99))
-        panels.append(_Panel(ax, traj, norm, cmap, label=label, fontsize=10, fast=True))
+        panels.append(_Panel(ax, traj, norm, cmap, label=label, fontsize=10, fast=True, quantity=quantity))
     width, height = canvas.get_width_height()
     # Blitting: draw the static parts once, then only the dots and labels per frame.
     for panel in panels:
@@ -287,6 +304,12 @@ def write_gif(path: Path, frames, fps: float) -> None:
 def render_video(traj: Trajectory, path, fps: float = 30, cmap: str = "viridis", progress: bool = True) -> Path:
     """MP4 (H.264, yuv420p, 480 x 480 px) or GIF of every frame of `traj` at `fps`; returns the path."""
     return _video([traj], [None], path, fps, cmap, progress)
+
+
+def render_videos(trajs: Sequence[Trajectory], labels: Sequence[str | None], path, fps: float = 30,
+                  cmap: str = "viridis", progress: bool = True) -> Path:
+    """MP4 or GIF (480 px per run wide, 480 px high) of runs side by side on the first run's colour scale."""
+    return _video(list(trajs), list(labels), path, fps, cmap, progress)
 
 
 def render_side_by_side(traj_a: Trajectory, traj_b: Trajectory, path, labels: tuple[str, str] = ("WCSPH", "neural"),

@@ -327,14 +327,39 @@ def test_model_that_does_not_fit_the_scene_is_refused(model_dir):
 def test_no_bundled_model_is_a_clear_error(tmp_path, monkeypatch):
     import nnsph.pressure.factory as neural_pressure
 
-    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda: tmp_path / "none" / "model.pt")
-    with pytest.raises(ModelFileError, match="--model"):
-        pressure_model(tiny_scene(), None)
+    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda name="gridsim": tmp_path / "none" / "model.pt")
+    for spec in (None, "thesis", "gridsim"):
+        with pytest.raises(ModelFileError, match="--model"):
+            pressure_model(tiny_scene(), spec)
 
 
-def test_bundled_model_loads_and_fits_the_thesis_scenes():
-    from nnsph.scene.config import load_scene
+def test_bundled_models_load_and_fit_every_bundled_scene():
+    """The default (no --model) is the bundled learned grid simulator; "thesis" keeps thesis model 3."""
+    from nnsph.gridsim.stepper import GridSimModel
+    from nnsph.pressure.mlp import NeuralPressure
+    from nnsph.scene.config import bundled_scenes, load_scene
 
-    assert bundled_model_path().is_file()
-    for name in ("dam_break", "resting_fluid", "falling_fluid"):
-        assert pressure_model(load_scene(name), None).name == "neural"
+    assert bundled_model_path("thesis").is_file() and bundled_model_path("gridsim").is_file()
+    assert bundled_model_path() == bundled_model_path("gridsim")
+    for name in ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two_columns", "dam_break_wide"):
+        assert name in bundled_scenes()
+        scene = load_scene(name)
+        assert isinstance(pressure_model(scene, None), GridSimModel)
+        assert isinstance(pressure_model(scene, "gridsim"), GridSimModel)
+        assert isinstance(pressure_model(scene, "thesis"), NeuralPressure)
+    with pytest.raises(ValueError, match="bundled: thesis, gridsim"):
+        bundled_model_path("model3")
+
+
+@pytest.mark.parametrize("name", ["thesis", "gridsim"])
+def test_bundled_model_matches_its_metadata(name):
+    """Each bundled model ships with metadata.json (source, command, training) whose sha256 is
+    the model file's: replacing one without the other fails here."""
+    import hashlib
+    import json
+
+    path = bundled_model_path(name)
+    meta = json.loads((path.parent / "metadata.json").read_text())
+    assert meta["model"] == path.name
+    assert {"source", "command", "training", "quality"} <= set(meta)
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == meta["sha256"]

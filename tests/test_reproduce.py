@@ -1,4 +1,4 @@
-"""End to end: `nnsph reproduce --scale quick` and the demo's code path on a shortened scene."""
+"""End to end: `nnsph reproduce --scale quick` and the demo on a shortened scene."""
 
 import json
 
@@ -37,21 +37,27 @@ def test_reproduce_quick_writes_report_and_resumes(tmp_path):
     assert "training" not in r.output and "evaluating" not in r.output
 
 
-def test_demo_code_path_on_a_short_run(tmp_path, monkeypatch):
-    """The demo with a (tiny, freshly trained) model standing in for the bundled one."""
-    from nnsph.data.generate import load_config, generate
-    from nnsph.train.mlp import TrainConfig, train
-    import nnsph.pressure.factory as neural_pressure
+def test_demo_shows_wcsph_gridsim_and_thesis_with_bars(tmp_path):
+    """The demo on a shortened dam break: three solvers side by side, the bars of both models."""
+    import imageio_ffmpeg
 
-    cfg, _ = load_config("thesis_model2")
-    generate(cfg, tmp_path / "ds", workers=0, frames=3, progress=False)
-    train(tmp_path / "ds", tmp_path / "model", TrainConfig(epochs=1), show_progress=False, tensorboard=False)
-    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda: tmp_path / "model" / "model.pt")
-    r = runner.invoke(app, ["demo", "--out", str(tmp_path / "demo"), "--frames", "4"])
+    r = runner.invoke(app, ["demo", "--out", str(tmp_path / "demo"), "--frames", "4", "--ensemble", "2",
+                            "--workers", "0"])
     assert r.exit_code == 0, r.output
-    for f in ("side_by_side.mp4", "strip_pair.png", "metrics.json", "timing.md"):
-        assert (tmp_path / "demo" / f).stat().st_size > 0, f
-    assert "pressure-force time per step" in r.output and "thesis: 3.98x" in r.output
+    demo = tmp_path / "demo"
+    for f in ("side_by_side.mp4", "strips_dam_break.png", "comparison.md", "comparison.json", "speed.json",
+              "timing.md"):
+        assert (demo / f).stat().st_size > 0, f
+    result = json.loads((demo / "comparison.json").read_text())
+    assert result["models"] == {"gridsim": "gridsim", "thesis": "thesis"} and result["members"] == 2
+    bars = {m: result["results"]["dam_break"]["models"][m]["bars"] for m in ("gridsim", "thesis")}
+    for m, label in (("gridsim", "gridsim (default)"), ("thesis", "thesis model 3")):
+        passed = sum(b["pass"] is True for b in bars[m].values())
+        assert f"{label:18s} {passed}/{len(bars[m])}" in r.output
+    reader = imageio_ffmpeg.read_frames(str(demo / "side_by_side.mp4"))
+    meta = next(reader)
+    assert meta["size"][0] == 3 * meta["size"][1]  # WCSPH | gridsim | thesis, square panels
+    assert "= " in r.output and "x WCSPH" in r.output and "thesis: 3.98x" in r.output
 
 
 def test_stage_keys_survive_new_default_fields(tmp_path):

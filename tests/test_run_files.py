@@ -136,7 +136,7 @@ def test_nan_weights_model_stops_with_the_field_named(tmp_path):
     from nnsph.pressure.factory import bundled_model_path
     from typer.testing import CliRunner
 
-    m = load_model(bundled_model_path())
+    m = load_model(bundled_model_path("thesis"))  # the per-cell MLP
     with torch.no_grad():
         for p in m.net.parameters():
             p.fill_(float("nan"))

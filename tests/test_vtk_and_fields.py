@@ -86,12 +86,12 @@ def test_field_grids_are_the_model_inputs_and_outputs(dam_run):
     assert rho.sum() == pytest.approx(traj.fluid.sum() * P.rho0, rel=1e-12)
     assert rho.max() == pytest.approx(P.rho0, rel=1e-12) and P.m != P.rho0 * scene.dx**2
     # the arrows are the cell forces the model interpolates to its particles
-    src = FieldSource(traj, "force", pressure_model(scene, None))
+    src = FieldSource(traj, "force", pressure_model(scene, "thesis"))
     f_grid = src.forces(6)
     assert np.abs(f_grid).max() > 0
     f = np.empty_like(x)
     grid_to_particles(f_grid, scene.dx, x, f)
     out = Forces.empty(len(x))
-    pressure_model(scene, None)(x, np.zeros_like(x), P, out)
+    pressure_model(scene, "thesis")(x, np.zeros_like(x), P, out)
     np.testing.assert_allclose(f, out.f, rtol=1e-6, atol=1e-9 * np.abs(out.f).max())
     np.testing.assert_allclose(src.grid(6), src.model.ws.p_grid)

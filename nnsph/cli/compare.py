@@ -39,7 +39,7 @@ def parse_models(console: Console, items: list[str]) -> dict[str, str]:
 
 def compare_command(
     model: Annotated[list[str], typer.Option("--model", help='NAME=PATH, repeatable; PATH a model folder or model.pt, '
-                                             'or a preset: oracle, grid_eos, thesis, wcsph.')],
+                                             'or a preset: oracle, grid_eos, thesis, gridsim, wcsph.')],
     scenes: Annotated[str, typer.Option("--scenes", help="Comma-separated bundled scene names or scene TOMLs.")] = DEFAULT_SCENES,
     ensemble: Annotated[int, typer.Option("--ensemble", min=1, help="Members per solver and scene.")] = 4,
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/comparison"),
@@ -52,7 +52,7 @@ def compare_command(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
     viscosity: Annotated[Optional[str], typer.Option("--viscosity", help="grid | sph: the viscosity of the model "
                                                      "runs (scene key physics.model_viscosity; default: each "
-                                                     "scene's, normally grid). WCSPH always runs its own.")] = None,
+                                                     "scene's, normally sph). WCSPH always runs its own.")] = None,
 ) -> None:
     """Every model on every scene as K-member ensembles against one WCSPH ensemble per scene:
     OUT/comparison.md and .json (medians with spread, pass/fail per bar), OUT/strips_<scene>.png."""

@@ -38,7 +38,8 @@ def simulate_cmd(
     frames: Optional[int] = typer.Option(None, "--frames", min=1, help="override the number of frames"),
     set_: list[str] = typer.Option([], "--set", help="override a scene key, e.g. physics.viscosity=0.1"),
     solver: str = typer.Option("wcsph", "--solver", help="wcsph | neural"),
-    model: Optional[Path] = typer.Option(None, "--model", help="trained model folder (neural solver)"),
+    model: Optional[Path] = typer.Option(None, "--model", help="trained model folder or a bundled model, gridsim | thesis "
+                                          "(neural solver; default gridsim)"),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Numba threads (default: auto)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
@@ -89,7 +90,7 @@ def render_cmd(
     fields: Optional[str] = typer.Option(None, "--fields", help="draw a grid field under the particles: density | "
                                          "pseudo_pressure | flags | force (the model's cell forces as arrows)"),
     model: Optional[str] = typer.Option(None, "--model", help="model folder for --fields force / pseudo_pressure "
-                                        "(default for force: the bundled model)"),
+                                        "(default for force: the bundled thesis model 3, 'thesis')"),
 ) -> None:
     """Render a run as a video and/or a frame strip (thesis Figures 5.3-5.5), or with --fields the
     grid quantities the model sees under the particles (thesis 5.5.1)."""
@@ -129,11 +130,12 @@ def _render_fields(traj, folder: Path, field: str, model: Optional[str], every: 
     if field == "force" or model is not None:
         import tomllib
 
-        from nnsph.pressure.factory import pressure_model
+        from nnsph.pressure.factory import THESIS, pressure_model
         from nnsph.scene.config import SceneError, scene_from_dict
 
-        try:
-            built = pressure_model(scene_from_dict(tomllib.loads(traj.scene), source=f"{folder}: scene"), model)
+        try:  # the cell forces of a grid pressure model: the bundled thesis model unless one is named
+            built = pressure_model(scene_from_dict(tomllib.loads(traj.scene), source=f"{folder}: scene"),
+                                   model or THESIS)
         except (ValueError, SceneError) as err:  # ModelFileError, ModelSpecError
             fail(str(err))
     try:
@@ -185,12 +187,16 @@ def _parse_every(spec: str) -> int:
 def demo_cmd(
     out: Path = typer.Option(Path("out/demo"), "--out"),
     frames: Optional[int] = typer.Option(None, "--frames", min=2, help="shorten the run (tests)"),
+    ensemble: int = typer.Option(4, "--ensemble", min=2, help="members per solver (the bars need at least 2)"),
+    workers: Optional[int] = typer.Option(None, "--workers", min=0, help="processes (default: one per core; "
+                                          "0: in this process)"),
 ) -> None:
-    """The bundled dam break with the bundled neural model and WCSPH: video, strip, metrics, timing in OUT."""
+    """The bundled dam break run by WCSPH, the learned grid simulator (the default model) and
+    thesis model 3, as ensembles: video, strips, quality bars, speed and timing in OUT."""
     from nnsph.demo import run_demo
 
     check_out_dir(out)
-    run_demo(out, frames=frames, console=console)
+    run_demo(out, frames=frames, console=console, ensemble=ensemble, workers=workers)
 
 
 def _register_commands() -> None:

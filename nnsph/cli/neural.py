@@ -13,8 +13,8 @@ from rich.table import Table
 from nnsph.cli.common import EXIT_FAILED, check_out_dir, check_out_file, run_folder
 
 MODEL_HELP = ('Trained model folder (or model.pt); presets: "oracle" replays the ground-truth cell forces, '
-              '"grid_eos" is the network-free grid-pressure baseline, "thesis" the bundled thesis model 3; '
-              'default: the bundled model.')
+              '"grid_eos" is the network-free grid-pressure baseline, "thesis" the bundled thesis model 3, '
+              '"gridsim" the bundled learned grid simulator; default: gridsim.')
 
 
 def _load_scene(console: Console, scene: str, overrides: list[str]):

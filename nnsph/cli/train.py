@@ -80,7 +80,8 @@ def train_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Model folder to write.")],
     arch: Annotated[Optional[str], typer.Option(
         help="mlp: the per-cell network (thesis 4.2, per-cell dataset); unet (or cnn): the whole-field U-Net "
-             "(thesis 8.2, whole-frame dataset from `nnsph generate --samples frames`). Default: the "
+             "(thesis 8.2, whole-frame dataset from `nnsph generate --samples frames`); gridsim: the learned "
+             "grid simulator, one step per frame (`nnsph generate gridsim_default`). Default: the "
              "checkpoint's on --resume, else mlp.")] = None,
     epochs: Annotated[Optional[int], typer.Option(min=1, help="Epochs in total (mlp 300, unet 30).")] = None,
     hidden: Annotated[Optional[str], typer.Option(help="mlp: hidden layer sizes (default 20,20,20).")] = None,
@@ -105,8 +106,8 @@ def train_command(
     tensorboard: Annotated[bool, typer.Option(help="Write TensorBoard logs to OUT/tb.")] = True,
     progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
 ) -> None:
-    """Train a pressure-force network and write OUT/model.pt: the per-cell MLP (thesis 4.2-4.3) or,
-    with --arch unet, the whole-field U-Net (thesis 8.2)."""
+    """Train a network and write OUT/model.pt: the per-cell MLP (thesis 4.2-4.3), with --arch unet
+    the whole-field U-Net (thesis 8.2), with --arch gridsim the learned grid simulator."""
     from nnsph.data.dataset import DatasetError
     from nnsph.models.modelfile import ModelFileError
     from nnsph.train.loop import TrainError, TrainingDiverged, config_from_json, fit, read_checkpoint

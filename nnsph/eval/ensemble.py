@@ -25,7 +25,7 @@ from nnsph.eval.metrics import PAIR_METRICS, RUN_METRICS, jsonable, pair_metrics
 from nnsph.io.trajectory import Trajectory, read_trajectory
 from nnsph.pressure.base import PressureModel
 from nnsph.io.atomic import write_json
-from nnsph.pressure.factory import GRID_EOS, ORACLE, THESIS, WCSPH, bundled_model_path, pressure_model
+from nnsph.pressure.factory import BUNDLED, GRID_EOS, ORACLE, WCSPH, bundled_model_path, pressure_model
 from nnsph.run import RunResult, simulate
 from nnsph.scene.config import Scene, scene_from_dict
 from nnsph.scene.seeding import initial_fluid
@@ -123,10 +123,10 @@ def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int, pa
 
 
 def model_identity(spec: str) -> str:
-    """A preset's name, or the SHA-256 of the model file a path (or "thesis") names."""
+    """A preset's name, or the SHA-256 of the model file a path (or a bundled model's name) names."""
     if spec in (WCSPH, ORACLE, GRID_EOS):
         return spec
-    path = bundled_model_path() if spec == THESIS else Path(spec)
+    path = bundled_model_path(spec) if spec in BUNDLED else Path(spec)
     path = path / "model.pt" if path.is_dir() else path
     return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else f"missing:{path}"
 

@@ -15,14 +15,19 @@ from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.scene.config import Scene
 from nnsph.sph.params import SPHParams
 
-WCSPH = "wcsph"    # the reference solver
-THESIS = "thesis"  # the bundled thesis-faithful per-cell model (thesis model 3)
-PRESETS = (ORACLE, GRID_EOS, THESIS)
+WCSPH = "wcsph"      # the reference solver
+THESIS = "thesis"    # the bundled thesis-faithful per-cell pressure-force MLP (thesis model 3)
+GRIDSIM = "gridsim"  # the bundled learned grid simulator (nnsph.gridsim), one learned step per frame
+DEFAULT = GRIDSIM    # what `--model` means when it is left out
+BUNDLED = (THESIS, GRIDSIM)
+PRESETS = (ORACLE, GRID_EOS, THESIS, GRIDSIM)
 
 
-def bundled_model_path() -> Path:
-    """Path of the bundled default model, nnsph/pretrained/model.pt (may not exist)."""
-    return Path(str(resources.files("nnsph") / "pretrained" / "model.pt"))
+def bundled_model_path(name: str = DEFAULT) -> Path:
+    """Path of a bundled model, nnsph/pretrained/<name>/model.pt (may not exist); name in BUNDLED."""
+    if name not in BUNDLED:
+        raise ValueError(f"no bundled model {name!r}; bundled: {', '.join(BUNDLED)}")
+    return Path(str(resources.files("nnsph") / "pretrained" / name / "model.pt"))
 
 
 def pressure_model(scene: Scene, model: str | Path | None = None, backend: str = "numba",
@@ -32,8 +37,9 @@ def pressure_model(scene: Scene, model: str | Path | None = None, backend: str =
     model: a model folder or model.pt (its architecture type picks the class: a per-cell MLP
     runs as `NeuralPressure`, a U-Net as `CNNPressure`, a learned grid simulator as the
     `nnsph.pressure.base.FrameModel` `nnsph.gridsim.stepper.GridSimModel`); a preset: "oracle" (`OraclePressure`),
-    "grid_eos" (the network-free `GridEOSPressure`), "thesis" (the bundled thesis model 3),
-    "wcsph" (`WCSPHPressure`); None for the bundled model (nnsph/pretrained/model.pt).
+    "grid_eos" (the network-free `GridEOSPressure`), "thesis" (the bundled thesis model 3,
+    nnsph/pretrained/thesis/), "gridsim" (the bundled learned grid simulator,
+    nnsph/pretrained/gridsim/), "wcsph" (`WCSPHPressure`); None for the default, "gridsim".
     backend: MLP forward pass, "numba" or "torch". Raises `ModelFileError` (no or bad model
     file) or `ModelSpecError` (the model does not fit the scene), both ValueErrors with a
     readable message.
@@ -46,9 +52,10 @@ def pressure_model(scene: Scene, model: str | Path | None = None, backend: str =
         return OraclePressure(scene)
     if name == GRID_EOS:
         return GridEOSPressure(scene, P)
-    path = bundled_model_path() if name in (None, THESIS) else Path(name)
-    if name in (None, THESIS) and not path.is_file():
-        raise ModelFileError("no bundled model (nnsph/pretrained/ holds no model.pt); "
+    name = DEFAULT if name is None else name
+    path = bundled_model_path(name) if name in BUNDLED else Path(name)
+    if name in BUNDLED and not path.is_file():
+        raise ModelFileError(f"no bundled model {name!r} (nnsph/pretrained/{name}/ holds no model.pt); "
                              "pass --model MODEL_DIR with a trained model folder")
     loaded = load_model(path)
     if loaded.meta["architecture"]["type"] == "gridnet":  # the learned grid simulator: a FrameModel
