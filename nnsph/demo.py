@@ -30,7 +30,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
 
     frames: shorten every run (tests); ensemble: members K per solver; workers: processes for
     the member runs (default one per core)."""
-    from nnsph.eval.bars import BAR_NAMES
+    from nnsph.eval.bars import AT_LEAST, BAR_NAMES
     from nnsph.eval.compare import REFERENCE, compare, run_dir
     from nnsph.io.trajectory import read_trajectory
     from nnsph.pressure.factory import BUNDLED, GRIDSIM, THESIS, bundled_model_path
@@ -59,7 +59,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     for name in models:
         bars = entry["models"][name]["bars"]
         passed = sum(b["pass"] is True for b in bars.values())
-        failed = [f"{k} {_fmt(bars[k]['value'])} > {_fmt(bars[k]['limit'])}" if k != "nn_distance_q05"
+        failed = [f"{k} {_fmt(bars[k]['value'])} > {_fmt(bars[k]['limit'])}" if k not in AT_LEAST
                   else f"{k} {_fmt(bars[k]['value'])} < {_fmt(bars[k]['limit'])}"
                   for k in BAR_NAMES if k in bars and bars[k]["pass"] is False]
         lines.append(f"    {LABELS.get(name, name):18s} {passed}/{len(bars)}" + (f"; fails {', '.join(failed)}" if failed else ""))

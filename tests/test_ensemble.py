@@ -93,6 +93,15 @@ def test_bars_relative_to_wcsph_and_absolute():
     assert bars["ejected_fraction"]["limit"] == pytest.approx(0.04) and bars["ejected_fraction"]["pass"] is False
     assert bars["nn_distance_q05"] == {"value": 0.45, "limit": 0.5, "pass": False}
     assert bars["clamped_fraction"]["pass"] is False and passes_all(bars) is False
+    # splash: at least half WCSPH's ejected share less one point (0.05 -> 0.015); none is needed
+    # where WCSPH ejects under 2%
+    ref = {"ejected_fraction": 0.05}
+    assert quality_bars(_block(model={"ejected_fraction": 0.0}, ref=ref))["splash"] == {
+        "value": 0.0, "limit": pytest.approx(0.015), "pass": False}
+    assert quality_bars(_block(model={"ejected_fraction": 0.016}, ref=ref))["splash"]["pass"] is True
+    assert quality_bars(_block(model={"ejected_fraction": 0.0}, ref={"ejected_fraction": 0.019}))["splash"]["pass"] is True
+    wild = quality_bars(_block(model={"ejected_fraction": 0.5}, ref=ref))
+    assert wild["splash"]["pass"] is True and wild["ejected_fraction"]["pass"] is False  # the two bound it
 
 
 def test_a_failed_member_fails_the_status_bar_and_an_unrated_model_fails_every_bar():
@@ -157,7 +166,7 @@ def test_compare_writes_the_table_strips_and_json(scene_file, tmp_path):
     assert set(entry["models"]) == {"oracle", "geos"} and set(entry["noise_floor"]) == set(PAIR_METRICS)
     assert entry["models"]["geos"]["solver"] == "grid_eos" and entry["models"]["oracle"]["passes_all"] is True
     md = (out / "comparison.md").read_text()
-    for text in ("## Bars passed", "| oracle | 11/11 |", "## tiny_dam", "| late_profile_x |", "noise floor",
+    for text in ("## Bars passed", "| oracle | 12/12 |", "## tiny_dam", "| late_profile_x |", "noise floor",
                  "strips_tiny_dam.png", "nnsph compare --model oracle=oracle"):
         assert text in md, text
     assert (out / "strips_tiny_dam.png").stat().st_size > 0

@@ -27,9 +27,11 @@ VOLUME_FACTOR = 2.0  # volume_error_mean <= 2x WCSPH's
 MIN_NN_DISTANCE = 0.5  # cells: nn_distance_q05 at least this
 MAX_CLAMPED = 1e-3  # clamps per fluid particle-step
 EJECTED_SLACK = 0.02  # ejected_fraction <= WCSPH's + 2 points
+SPLASH_FACTOR, SPLASH_SLACK = 0.5, 0.01  # splash: ejected_fraction >= WCSPH's / 2 - 1 point
 
 BAR_NAMES = (*FLOOR_BARS, "late_speed", "volume_error_mean", "nn_distance_q05", "clamped_fraction",
-             "ejected_fraction", "status")
+             "ejected_fraction", "splash", "status")
+AT_LEAST = ("nn_distance_q05", "splash")  # bars that pass at or above their limit (the rest: at or below)
 
 
 def _bar(value, limit, ok) -> dict:
@@ -64,6 +66,11 @@ def quality_bars(ensemble: dict) -> dict[str, dict]:
     ref_ej = ref["ejected_fraction"]["median"]
     bars["ejected_fraction"] = _at_most(model["ejected_fraction"]["median"],
                                         None if ref_ej is None else ref_ej + EJECTED_SLACK)
+    # the same share from below: a dam break that never splashes is not WCSPH's (docs/quality_bars.md)
+    ej = model["ejected_fraction"]["median"]
+    lower = None if ref_ej is None else max(SPLASH_FACTOR * ref_ej - SPLASH_SLACK, 0.0)
+    bars["splash"] = (_bar(ej, lower, False if ej is None else None) if ej is None or lower is None
+                      else _bar(ej, lower, bool(ej >= lower)))
     statuses = ensemble["status"]["model"]
     failed = [s for s in statuses if s != "ok"]
     value = "ok" if not failed else f"{len(failed)} of {len(statuses)} member(s) failed: {failed[0]}"
