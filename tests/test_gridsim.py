@@ -215,3 +215,28 @@ def test_bench_of_a_frame_model_times_whole_runs(tmp_path):
     r = bench(load_scene("falling_fluid"), str(_model_dir(tmp_path, _net(zero=True))), steps=4, threads=1)
     assert r["kind"] == "frames" and r["model"]["frames"] == 4 and r["wcsph"]["frames"] == 4
     assert r["wcsph"]["status"] == "ok" and r["model"]["status"] == "ok" and r["speedup"] > 0
+
+
+def test_a_blown_up_run_stops_with_a_diagnostic_and_keeps_its_good_frames(tmp_path, monkeypatch):
+    """A learned step that doubles every velocity passes 5x the free-fall speed within a few
+    frames: the run stops there, says so, and its stored frames are the good ones."""
+    import nnsph.gridsim.stepper as stepper
+
+    class Doubling(stepper.LearnedStep):
+        def __call__(self, x, V, V_prev, timers):
+            V *= 2.0
+            return 0
+
+    monkeypatch.setattr(stepper, "LearnedStep", Doubling)
+    scene = _box([{"min": [20.0, 4.0], "max": [40.0, 14.0]}], cells=(64, 64))
+    model = pressure_model(scene, _model_dir(tmp_path, _net(zero=True)))
+    v0 = np.full((1, 2), 1.0)
+    limit = stepper.speed_limit(scene, v0)
+    assert limit == pytest.approx(5.0 * np.sqrt(2 * 9.81 * 64))   # the free fall dominates 1 cell/s
+    x0, _ = initial_fluid(scene)
+    res = model.run_frames(scene, frames=20, initial=(x0, np.full_like(x0, 1.0)), out_dir=tmp_path / "run")
+    # speed sqrt(2) * 2^k cells/s passes 177 cells/s at k = 7 (181): frames 0-6 are kept
+    assert res.status.startswith("blew up at frame 7") and "exceeds 177 cells/s" in res.status
+    assert res.trajectory.n_frames == 7 and np.isfinite(res.trajectory.positions).all()
+    from nnsph.io.trajectory import read_trajectory
+    assert read_trajectory(tmp_path / "run").n_frames == 7

@@ -35,6 +35,16 @@ from nnsph.sph.params import SPHParams
 from nnsph.util.timers import Timers
 
 GRIDSIM = "gridsim"
+BLOW_UP_FACTOR = 5.0  # a speed above 5x the free fall over the domain height is a blown-up run
+
+
+def speed_limit(scene: Scene, v0: np.ndarray) -> float:
+    """Largest plausible particle speed [length/s]: BLOW_UP_FACTOR x max(free-fall speed over the
+    domain height sqrt(2 |g| H), the fastest initial speed, one cell per second). WCSPH's runs of
+    the bundled scenes peak at 1.4-1.9x the free-fall speed (splash droplets)."""
+    fall = np.sqrt(2.0 * np.linalg.norm(scene.g) * scene.shape[1] * scene.dx)
+    v_max0 = float(np.sqrt((v0 * v0).sum(axis=1).max())) if len(v0) else 0.0
+    return BLOW_UP_FACTOR * max(fall, v_max0, scene.dx)
 
 
 class GridSimModel(FrameModel):
@@ -96,6 +106,7 @@ class GridSimModel(FrameModel):
         rho = np.full(n + len(xb), P.rho0)
         zeros1 = np.zeros(n + len(xb))
         step = LearnedStep(self.spec, self.net, scene.solid_mask(), scene.g, n)
+        v_limit = speed_limit(scene, V)
         status, clamps, steps = OK, 0, 0
         t0 = time.perf_counter()
         try:
@@ -109,6 +120,12 @@ class GridSimModel(FrameModel):
                     bad = [name for name, a in (("positions", x), ("velocities", V)) if not np.isfinite(a).all()]
                     if bad:
                         status = f"non-finite {bad[0]} at frame {k} (learned step {steps})"
+                        break
+                    v_max = float(np.sqrt((V * V).sum(axis=1).max())) if n else 0.0
+                    if v_max > v_limit:  # the frame is not kept: the trajectory ends at the last good one
+                        status = (f"blew up at frame {k} (learned step {steps}): max particle speed "
+                                  f"{v_max / scene.dx:.3g} cells/s exceeds {v_limit / scene.dx:.3g} cells/s "
+                                  f"({BLOW_UP_FACTOR:g}x the free fall over the domain height)")
                         break
                     X[:n] = x
                     Vout[:n] = V
