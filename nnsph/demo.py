@@ -21,7 +21,13 @@ from nnsph.io.atomic import write_json, write_text
 from nnsph.scene.config import load_scene
 
 SCENE = "dam_break"
-LABELS = {"WCSPH": "WCSPH", "gridsim": "gridsim (default)", "thesis": "thesis model 3"}
+LABELS = {"WCSPH": "WCSPH", "gridsim": "gridsim", "thesis": "thesis model 3"}
+
+
+def _label(name: str) -> str:
+    from nnsph.pressure.factory import DEFAULT
+
+    return LABELS.get(name, name) + (" (default)" if name == DEFAULT else "")
 
 
 def run_demo(out: Path, frames: int | None = None, console: Console | None = None, ensemble: int = 4,
@@ -46,7 +52,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     result = compare(models, {scene.name: scene}, out, ensemble=ensemble, workers=workers, command=command)
     names = [REFERENCE, *models]
     trajs = [read_trajectory(run_dir(out, scene.name, name, 0)) for name in names]
-    video = render_videos(trajs, [LABELS.get(n, n) for n in names], out / "side_by_side.mp4", fps=scene.time.fps)
+    video = render_videos(trajs, [_label(n) for n in names], out / "side_by_side.mp4", fps=scene.time.fps)
     speed = _speed(scene, out) if GRIDSIM in models else None
     timing = _timing(scene, out, bench_steps) if THESIS in models else None
 
@@ -62,7 +68,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
         failed = [f"{k} {_fmt(bars[k]['value'])} > {_fmt(bars[k]['limit'])}" if k not in AT_LEAST
                   else f"{k} {_fmt(bars[k]['value'])} < {_fmt(bars[k]['limit'])}"
                   for k in BAR_NAMES if k in bars and bars[k]["pass"] is False]
-        lines.append(f"    {LABELS.get(name, name):18s} {passed}/{len(bars)}" + (f"; fails {', '.join(failed)}" if failed else ""))
+        lines.append(f"    {_label(name):24s} {passed}/{len(bars)}" + (f"; fails {', '.join(failed)}" if failed else ""))
     if speed is not None:
         lines.append(f"  speed, simulated s per wall s (one thread, whole run): WCSPH "
                      f"{speed['wcsph']['sim_seconds_per_wall_second']:.2f}, gridsim "

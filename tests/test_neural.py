@@ -334,17 +334,17 @@ def test_no_bundled_model_is_a_clear_error(tmp_path, monkeypatch):
 
 
 def test_bundled_models_load_and_fit_every_bundled_scene():
-    """The default (no --model) is the bundled learned grid simulator; "thesis" keeps thesis model 3."""
+    """The default (no --model) is thesis model 3; "gridsim" is the bundled learned grid simulator."""
     from nnsph.gridsim.stepper import GridSimModel
     from nnsph.pressure.mlp import NeuralPressure
     from nnsph.scene.config import bundled_scenes, load_scene
 
     assert bundled_model_path("thesis").is_file() and bundled_model_path("gridsim").is_file()
-    assert bundled_model_path() == bundled_model_path("gridsim")
+    assert bundled_model_path() == bundled_model_path("thesis")
     for name in ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two_columns", "dam_break_wide"):
         assert name in bundled_scenes()
         scene = load_scene(name)
-        assert isinstance(pressure_model(scene, None), GridSimModel)
+        assert isinstance(pressure_model(scene, None), NeuralPressure)
         assert isinstance(pressure_model(scene, "gridsim"), GridSimModel)
         assert isinstance(pressure_model(scene, "thesis"), NeuralPressure)
     with pytest.raises(ValueError, match="bundled: thesis, gridsim"):

@@ -51,9 +51,9 @@ def test_demo_shows_wcsph_gridsim_and_thesis_with_bars(tmp_path):
     result = json.loads((demo / "comparison.json").read_text())
     assert result["models"] == {"gridsim": "gridsim", "thesis": "thesis"} and result["members"] == 2
     bars = {m: result["results"]["dam_break"]["models"][m]["bars"] for m in ("gridsim", "thesis")}
-    for m, label in (("gridsim", "gridsim (default)"), ("thesis", "thesis model 3")):
+    for m, label in (("gridsim", "gridsim"), ("thesis", "thesis model 3 (default)")):
         passed = sum(b["pass"] is True for b in bars[m].values())
-        assert f"{label:18s} {passed}/{len(bars[m])}" in r.output
+        assert f"{label:24s} {passed}/{len(bars[m])}" in r.output
     reader = imageio_ffmpeg.read_frames(str(demo / "side_by_side.mp4"))
     meta = next(reader)
     assert meta["size"][0] == 3 * meta["size"][1]  # WCSPH | gridsim | thesis, square panels

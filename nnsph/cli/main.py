@@ -39,7 +39,7 @@ def simulate_cmd(
     set_: list[str] = typer.Option([], "--set", help="override a scene key, e.g. physics.viscosity=0.1"),
     solver: str = typer.Option("wcsph", "--solver", help="wcsph | neural"),
     model: Optional[Path] = typer.Option(None, "--model", help="trained model folder or a bundled model, gridsim | thesis "
-                                          "(neural solver; default gridsim)"),
+                                          "(neural solver; default thesis)"),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Numba threads (default: auto)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
@@ -191,8 +191,8 @@ def demo_cmd(
     workers: Optional[int] = typer.Option(None, "--workers", min=0, help="processes (default: one per core; "
                                           "0: in this process)"),
 ) -> None:
-    """The bundled dam break run by WCSPH, the learned grid simulator (the default model) and
-    thesis model 3, as ensembles: video, strips, quality bars, speed and timing in OUT."""
+    """The bundled dam break run by WCSPH, the learned grid simulator and thesis model 3 (the
+    default model), as ensembles: video, strips, quality bars, speed and timing in OUT."""
     from nnsph.demo import run_demo
 
     check_out_dir(out)

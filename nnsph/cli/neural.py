@@ -14,7 +14,7 @@ from nnsph.cli.common import EXIT_FAILED, check_out_dir, check_out_file, run_fol
 
 MODEL_HELP = ('Trained model folder (or model.pt); presets: "oracle" replays the ground-truth cell forces, '
               '"grid_eos" is the network-free grid-pressure baseline, "thesis" the bundled thesis model 3, '
-              '"gridsim" the bundled learned grid simulator; default: gridsim.')
+              '"gridsim" the bundled learned grid simulator; default: thesis.')
 
 
 def _load_scene(console: Console, scene: str, overrides: list[str]):

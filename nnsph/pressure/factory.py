@@ -18,7 +18,7 @@ from nnsph.sph.params import SPHParams
 WCSPH = "wcsph"      # the reference solver
 THESIS = "thesis"    # the bundled thesis-faithful per-cell pressure-force MLP (thesis model 3)
 GRIDSIM = "gridsim"  # the bundled learned grid simulator (nnsph.gridsim), one learned step per frame
-DEFAULT = GRIDSIM    # what `--model` means when it is left out
+DEFAULT = THESIS     # what `--model` means when it is left out (docs/gridsim.md: why not gridsim)
 BUNDLED = (THESIS, GRIDSIM)
 PRESETS = (ORACLE, GRID_EOS, THESIS, GRIDSIM)
 
@@ -39,7 +39,7 @@ def pressure_model(scene: Scene, model: str | Path | None = None, backend: str =
     `nnsph.pressure.base.FrameModel` `nnsph.gridsim.stepper.GridSimModel`); a preset: "oracle" (`OraclePressure`),
     "grid_eos" (the network-free `GridEOSPressure`), "thesis" (the bundled thesis model 3,
     nnsph/pretrained/thesis/), "gridsim" (the bundled learned grid simulator,
-    nnsph/pretrained/gridsim/), "wcsph" (`WCSPHPressure`); None for the default, "gridsim".
+    nnsph/pretrained/gridsim/), "wcsph" (`WCSPHPressure`); None for the default, "thesis".
     backend: MLP forward pass, "numba" or "torch". Raises `ModelFileError` (no or bad model
     file) or `ModelSpecError` (the model does not fit the scene), both ValueErrors with a
     readable message.
