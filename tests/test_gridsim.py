@@ -86,9 +86,11 @@ def test_zero_network_fluid_falls_ballistically(tmp_path):
 
 def test_no_particle_ends_inside_a_solid(tmp_path):
     scene = load_scene("dam_break")
-    model = pressure_model(scene, _model_dir(tmp_path, _net(seed=3, scale=3.0)))
+    # an untrained network (scale 1: larger weights blow up, which the blow-up check stops) pushes
+    # particles into the walls: the projection must act, and leave none inside
+    model = pressure_model(scene, _model_dir(tmp_path, _net(seed=3, scale=1.0)))
     res = simulate(scene, model, frames=40, progress=False)
-    assert res.ok
+    assert res.ok and res.n_clipped > 0
     solid = scene.solid_mask()
     for x in res.trajectory.positions[:, res.trajectory.kinds == 0]:
         ij = np.floor(x).astype(int)
