@@ -162,19 +162,25 @@ def test_network_is_mirror_equivariant():
     torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
 
 
-def test_torch_training_step_agrees_with_the_runtime_step():
+@pytest.mark.parametrize("output", ["velocity", "pressure"])
+def test_torch_training_step_agrees_with_the_runtime_step(output):
     scene = load_scene("dam_break")
     x0, _ = initial_fluid(scene)
-    net = _net(seed=2, scale=0.5)
+    spec = GridSimSpec(output=output)
+    torch.manual_seed(2)
+    net = GridNet(4, 2, *spec.net_outputs, spec.widths).eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(0.5)
     rng = np.random.default_rng(0)
     x = x0 + rng.normal(0, 0.05, x0.shape)
     V = rng.normal(0, 2.0, x0.shape)
     Vp = 0.5 * V
-    step = LearnedStep(SPEC, net, scene.solid_mask(), scene.g, len(x))
+    step = LearnedStep(spec, net, scene.solid_mask(), scene.g, len(x))
     xt, Vt, Vpt = (torch.from_numpy(a.copy()) for a in (x, V, Vp))
     for k in range(3):
         step(x, V, Vp)
-        xn, Vn, _, _ = learned_step(net, SPEC, scene.solid_mask(), scene.g, xt, Vt, Vpt, first=k == 0)
+        xn, Vn, _, _ = learned_step(net, spec, scene.solid_mask(), scene.g, xt, Vt, Vpt, first=k == 0)
         Vpt, xt, Vt = Vt, xn, Vn
         np.testing.assert_allclose(x, xt.detach().numpy(), atol=1e-9)
         np.testing.assert_allclose(V, Vt.detach().numpy(), atol=1e-7)
@@ -242,3 +248,21 @@ def test_a_blown_up_run_stops_with_a_diagnostic_and_keeps_its_good_frames(tmp_pa
     assert res.trajectory.n_frames == 7 and np.isfinite(res.trajectory.positions).all()
     from nnsph.io.trajectory import read_trajectory
     assert read_trajectory(tmp_path / "run").n_frames == 7
+
+
+def test_pressure_output_is_minus_the_gradient_and_curl_free():
+    """output = "pressure": r = -grad p by central differences; for p = 3x + 2y^2 (cells) the
+    interior r is (-3, -4y) exactly, and its discrete curl vanishes."""
+    from nnsph.gridsim.step import pressure_to_accel
+
+    i, j = np.meshgrid(np.arange(12.0), np.arange(9.0), indexing="ij")
+    p = np.stack([3 * i + 2 * j**2, -i * j])            # B = 2
+    r = pressure_to_accel(p)                             # (r_y b1, r_y b2, r_x b1, r_x b2)
+    np.testing.assert_allclose(r[2, 1:-1, 1:-1], -3.0)
+    np.testing.assert_allclose(r[0, 1:-1, 1:-1], -4 * j[1:-1, 1:-1])
+    np.testing.assert_allclose(r[3], j)                  # -d(-ij)/dx = j
+    # curl of -grad p with the same central differences: d r_y / dx - d r_x / dy = 0 inside
+    curl = np.gradient(r[1], axis=0) - np.gradient(r[3], axis=1)
+    np.testing.assert_allclose(curl[2:-2, 2:-2], 0.0, atol=1e-12)
+    with pytest.raises(ValueError, match="output"):
+        GridSimSpec(output="force")

@@ -120,7 +120,10 @@ def learned_step(net, spec: GridSimSpec, solid: np.ndarray, gravity, x, V, V_pre
     grid = lambda a: a.reshape(shape)  # noqa: E731
     z = torch.stack([grid(phi), grid(u[:, 1]) * vs, grid(up[:, 1]) * vs, s, grid(u[:, 0]) * vs,
                      grid(up[:, 0]) * vs])[None].to(torch.float32)
-    r = net(z)[0].to(x.dtype)                                   # (2B, nx, ny)
+    r = net(z)[0].to(x.dtype)                                   # (2B, nx, ny), or (B, nx, ny) pressures
+    if spec.output == "pressure":  # r = -grad p, as nnsph.gridsim.step.pressure_to_accel
+        dpx, dpy = torch.gradient(r, dim=(1, 2))
+        r = -torch.cat([dpy, dpx])
     B, d, A = spec.substeps, spec.delta, spec.accel_scale
     g = torch.as_tensor(np.asarray(gravity, dtype=np.float64), dtype=x.dtype)
     ug = u.reshape(shape + (2,))

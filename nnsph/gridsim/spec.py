@@ -14,6 +14,7 @@ from nnsph.models.modelfile import ModelSpecError
 KERNEL = "quadratic_bspline"
 EVEN_INPUTS = ("phi", "u_y", "u_prev_y", "solid")  # mirror-even input channels
 ODD_INPUTS = ("u_x", "u_prev_x")                    # mirror-odd input channels
+OUTPUTS = ("velocity", "pressure")
 
 
 @dataclass(frozen=True)
@@ -25,7 +26,9 @@ class GridSimSpec:
     sizes are multiples of it (the U-Net's pooling); flip: FLIP fraction (0: PIC); cfl: most
     cells a particle moves per advection sub-step; corrector_iterations and corrector_beta
     [cells^2] of the volume corrector (0 iterations: off), corrector_walls its wall condition
-    ("neumann" or "density", `nnsph.gridsim.corrector`)."""
+    ("neumann" or "density", `nnsph.gridsim.corrector`); output: what the network gives per
+    sub-step, "velocity" (r_b, x and y: NeuralMPM-style) or "pressure" (a scalar p_b per sub-step,
+    r_b = -grad p_b by central differences in cells: curl-free, projection-style)."""
 
     cell_size: float = 1.0
     kernel: str = KERNEL
@@ -42,9 +45,19 @@ class GridSimSpec:
     corrector_iterations: int = 2
     corrector_beta: float = 0.4
     corrector_walls: str = "neumann"
+    output: str = "velocity"
     widths: tuple[int, ...] = (8, 16, 32)
     even_inputs: tuple[str, ...] = EVEN_INPUTS
     odd_inputs: tuple[str, ...] = ODD_INPUTS
+
+    def __post_init__(self):
+        if self.output not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS}, got {self.output!r}")
+
+    @property
+    def net_outputs(self) -> tuple[int, int]:
+        """(even, odd) output channels of the network: B r_y and B r_x, or B pressures."""
+        return (self.substeps, self.substeps) if self.output == "velocity" else (self.substeps, 0)
 
     @property
     def delta(self) -> float:

@@ -4,7 +4,8 @@ For particles at x [n, 2] with step-average velocity V and previous one V' (`nns
 
 1. window and state phi, U, U', s on it;
 2. network input z = (phi, U_y / v_s, U'_y / v_s, s | U_x / v_s, U'_x / v_s) (mirror-even |
-   mirror-odd channels, `nnsph.models.gridnet`), output r_b, b = 1..B;
+   mirror-odd channels, `nnsph.models.gridnet`), output r_b, b = 1..B (or pressures p_b and
+   r_b = -grad p_b, `output = "pressure"`);
 3. u*_b = U + g ((b - 1/2) delta + c step / 2) + A delta r_b (gravity explicit, delta = step / B;
    U is the velocity of the middle of the previous step, so the gravity term is exact for a free
    fall; c = 0 on a run's first step, where V is the instantaneous initial velocity, else 1),
@@ -45,6 +46,13 @@ def network_input(phi, u, u_prev, solid_w, v_scale: float) -> np.ndarray:
 def gravity_time(b: int, spec: GridSimSpec, first: bool) -> float:
     """Time [s] from the velocity U's instant to the middle of sub-step b (0-based)."""
     return (b + 0.5) * spec.delta + (0.0 if first else 0.5 * spec.step_seconds)
+
+
+def pressure_to_accel(p: np.ndarray) -> np.ndarray:
+    """r (2B, nx, ny) = (-dp_b/dy for b = 1..B, then -dp_b/dx) of pressures p (B, nx, ny), central
+    differences in cells (one-sided at the window's edges)."""
+    dpx, dpy = np.gradient(p, axis=(1, 2))
+    return -np.concatenate([dpy, dpx])
 
 
 def bundle_velocities(u, r, g, spec: GridSimSpec, first: bool, out) -> None:
@@ -103,6 +111,8 @@ class LearnedStep:
             z = torch.from_numpy(network_input(phi, u, u_prev, solid_w, spec.velocity_scale))
             with torch.inference_mode():
                 r = self.net(z)[0].numpy().astype(np.float64)
+            if spec.output == "pressure":
+                r = pressure_to_accel(r)
         with timers.section("advection"):
             bundle_velocities(u, r, self.g, spec, self.first, ustar)
             no_penetration(ustar, solid_w)

@@ -36,7 +36,7 @@ import torch
 import nnsph
 from nnsph.data.dataset import DatasetError, choose_test_sims, dataset_hash, read_metadata
 from nnsph.gridsim.differentiable import learned_step, volume_fraction
-from nnsph.gridsim.spec import GridSimSpec
+from nnsph.gridsim.spec import OUTPUTS, GridSimSpec
 from nnsph.io.atomic import torch_save
 from nnsph.models.gridnet import GridNet
 from nnsph.models.modelfile import FORMAT, FORMAT_VERSION, _resolve
@@ -63,6 +63,7 @@ class GridSimConfig:
     corrector_iterations: int = GridSimSpec.corrector_iterations
     corrector_beta: float = GridSimSpec.corrector_beta
     corrector_walls: str = GridSimSpec.corrector_walls
+    output: str = GridSimSpec.output
     test_samples: int = 48
     seed: int = 0
 
@@ -71,6 +72,8 @@ class GridSimConfig:
             raise ValueError("epochs, steps_per_epoch, unroll and substeps must be at least 1")
         if not self.learning_rate > 0 or self.noise < 0 or self.volume_weight < 0 or not 0 <= self.flip <= 1:
             raise ValueError("learning_rate > 0, noise >= 0, volume_weight >= 0 and flip in [0, 1] are required")
+        if self.output not in OUTPUTS:
+            raise ValueError(f"output must be one of {', '.join(OUTPUTS)}, got {self.output!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,7 +136,7 @@ class GridSimTrainer:
                                 multiple=2 ** (len(config.widths) - 1), flip=config.flip,
                                 corrector_iterations=config.corrector_iterations,
                                 corrector_beta=config.corrector_beta, corrector_walls=config.corrector_walls,
-                                widths=tuple(config.widths))
+                                output=config.output, widths=tuple(config.widths))
         test = set(choose_test_sims(np.arange(len(self.runs)), self.meta))
         S = config.unroll
         self.train_ids = [k for k in range(len(self.runs)) if k not in test and self.runs[k].X.shape[0] > S]
@@ -145,7 +148,7 @@ class GridSimTrainer:
         self.n_test = len(self.test_windows)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            self.net = GridNet(4, 2, config.substeps, config.substeps, tuple(config.widths))
+            self.net = GridNet(4, 2, *self.spec.net_outputs, tuple(config.widths))
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
         self.step_count = 0
         self.recent: list[tuple[float, float, float]] = []
