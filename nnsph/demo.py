@@ -36,16 +36,16 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
 
     frames: shorten every run (tests); ensemble: members K per solver; workers: processes for
     the member runs (default one per core)."""
-    from nnsph.eval.bars import AT_LEAST, BAR_NAMES
+    from nnsph.eval.bars import AT_LEAST, BAR_NAMES, fmt_value
     from nnsph.eval.compare import REFERENCE, compare, run_dir
     from nnsph.io.trajectory import read_trajectory
-    from nnsph.pressure.factory import BUNDLED, GRIDSIM, THESIS, bundled_model_path
+    from nnsph.pressure.factory import GRIDSIM, THESIS, bundled_model_path
     from nnsph.render import render_videos
 
     console = console or Console()
     out = Path(out)
     scene = load_scene(SCENE, [f"time.frames={frames}"] if frames else [])
-    models = {name: name for name in (GRIDSIM, THESIS) if name in BUNDLED and bundled_model_path(name).is_file()}
+    models = {name: name for name in (GRIDSIM, THESIS) if bundled_model_path(name).is_file()}
     if not models:
         return _wcsph_only(scene, out, console)
     command = "nnsph demo" + (f" --frames {frames}" if frames else "")
@@ -65,8 +65,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     for name in models:
         bars = entry["models"][name]["bars"]
         passed = sum(b["pass"] is True for b in bars.values())
-        failed = [f"{k} {_fmt(bars[k]['value'])} > {_fmt(bars[k]['limit'])}" if k not in AT_LEAST
-                  else f"{k} {_fmt(bars[k]['value'])} < {_fmt(bars[k]['limit'])}"
+        failed = [f"{k} {fmt_value(bars[k]['value'])} {'<' if k in AT_LEAST else '>'} {fmt_value(bars[k]['limit'])}"
                   for k in BAR_NAMES if k in bars and bars[k]["pass"] is False]
         lines.append(f"    {_label(name):24s} {passed}/{len(bars)}" + (f"; fails {', '.join(failed)}" if failed else ""))
     if speed is not None:
@@ -113,10 +112,6 @@ def _timing(scene, out: Path, bench_steps: int | None) -> dict:
                 "the whole call in separate interleaved runs\n")
     write_text(out / "timing.md", "\n".join(rows))
     return t
-
-
-def _fmt(v) -> str:
-    return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
 def _wcsph_only(scene, out: Path, console: Console) -> dict:

@@ -44,6 +44,12 @@ def _at_most(value, limit) -> dict:
     return _bar(value, limit, bool(value <= limit))
 
 
+def _at_least(value, limit) -> dict:
+    if value is None or limit is None or (isinstance(value, float) and math.isnan(value)):
+        return _bar(value, limit, False if value is None else None)
+    return _bar(value, limit, bool(value >= limit))
+
+
 def quality_bars(ensemble: dict) -> dict[str, dict]:
     """{bar name: {"value", "limit", "pass"}} of one model on one scene, in BAR_NAMES order."""
     model, ref, pair, floor = ensemble["model"], ensemble["reference"], ensemble["pair"], ensemble["noise_floor"]
@@ -67,10 +73,8 @@ def quality_bars(ensemble: dict) -> dict[str, dict]:
     bars["ejected_fraction"] = _at_most(model["ejected_fraction"]["median"],
                                         None if ref_ej is None else ref_ej + EJECTED_SLACK)
     # the same share from below: a dam break that never splashes is not WCSPH's (docs/quality_bars.md)
-    ej = model["ejected_fraction"]["median"]
-    lower = None if ref_ej is None else max(SPLASH_FACTOR * ref_ej - SPLASH_SLACK, 0.0)
-    bars["splash"] = (_bar(ej, lower, False if ej is None else None) if ej is None or lower is None
-                      else _bar(ej, lower, bool(ej >= lower)))
+    bars["splash"] = _at_least(model["ejected_fraction"]["median"],
+                               None if ref_ej is None else max(SPLASH_FACTOR * ref_ej - SPLASH_SLACK, 0.0))
     statuses = ensemble["status"]["model"]
     failed = [s for s in statuses if s != "ok"]
     value = "ok" if not failed else f"{len(failed)} of {len(statuses)} member(s) failed: {failed[0]}"
@@ -89,10 +93,10 @@ def passes_all(bars: dict[str, dict]) -> bool | None:
 def bar_cell(bar: dict) -> str:
     """A bar as a table cell: "pass (value vs limit)", "FAIL (...)" or "? (...)" when undecided."""
     verdict = {True: "pass", False: "FAIL", None: "?"}[bar["pass"]]
-    return f"{verdict} ({_fmt(bar['value'])} vs {_fmt(bar['limit'])})"
+    return f"{verdict} ({fmt_value(bar['value'])} vs {fmt_value(bar['limit'])})"
 
 
-def _fmt(v) -> str:
+def fmt_value(v) -> str:
     if v is None:
         return "-"
     if isinstance(v, str):

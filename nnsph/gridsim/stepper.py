@@ -23,6 +23,7 @@ import torch
 
 import nnsph
 from nnsph.gridsim.spec import GridSimSpec, check_scene
+from nnsph.gridsim.particles import max_speed
 from nnsph.gridsim.step import LearnedStep
 from nnsph.io.atomic import write_text
 from nnsph.io.trajectory import TRAJECTORY_FILE, FrameRecorder, TrajectoryWriter
@@ -43,8 +44,7 @@ def speed_limit(scene: Scene, v0: np.ndarray) -> float:
     domain height sqrt(2 |g| H), the fastest initial speed, one cell per second). WCSPH's runs of
     the bundled scenes peak at 1.4-1.9x the free-fall speed (splash droplets)."""
     fall = np.sqrt(2.0 * np.linalg.norm(scene.g) * scene.shape[1] * scene.dx)
-    v_max0 = float(np.sqrt((v0 * v0).sum(axis=1).max())) if len(v0) else 0.0
-    return BLOW_UP_FACTOR * max(fall, v_max0, scene.dx)
+    return BLOW_UP_FACTOR * max(fall, max_speed(v0.reshape(-1, 1, 2)), scene.dx)
 
 
 class GridSimModel(FrameModel):
@@ -121,7 +121,7 @@ class GridSimModel(FrameModel):
                     if bad:
                         status = f"non-finite {bad[0]} at frame {k} (learned step {steps})"
                         break
-                    v_max = float(np.sqrt((V * V).sum(axis=1).max())) if n else 0.0
+                    v_max = max_speed(V.reshape(n, 1, 2))
                     if v_max > v_limit:  # the frame is not kept: the trajectory ends at the last good one
                         status = (f"blew up at frame {k} (learned step {steps}): max particle speed "
                                   f"{v_max / scene.dx:.3g} cells/s exceeds {v_limit / scene.dx:.3g} cells/s "
