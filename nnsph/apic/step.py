@@ -1,0 +1,131 @@
+"""One sub-step and one frame of the APIC grid fluid, on preallocated buffers (`Workspace`).
+
+Sub-step of length dt (cell units):
+
+1. P2G (`transfer.p2g`): face masses and momenta, the volume fraction phi; face velocities
+   (`mac.normalize_faces`); cells classified (`mac.classify`);
+2. gravity on every face with a velocity of its own; viscosity (`viscosity.apply`);
+3. projection (`projection`) with the volume term's divergence target (`volume`);
+4. extrapolation into faces without a velocity (`mac.extrapolate`, 2 rings: the quadratic
+   stencil reaches 1.5 cells);
+5. G2P (`transfer.g2p`) and motion (`advection.advect`);
+6. volume shifts (`volume.shift_positions`, `passes` times, phi recomputed each time).
+
+A frame is as many sub-steps as the CFL bound needs (equal lengths, each moving a particle
+at most `cfl` cells, the last ending exactly at the frame's time), then the push-apart
+(`clumping`) once.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from nnsph.apic import advection, clumping, mac, projection, transfer, viscosity, volume
+from nnsph.util.timers import OFF, Timers
+
+
+class Workspace:
+    """All buffers of one run (cell units): particle state, the MAC grid, the solver's
+    arrays; allocated once."""
+
+    def __init__(self, solid: np.ndarray, X: np.ndarray, V: np.ndarray):
+        nx, ny = solid.shape
+        n = X.shape[0]
+        T = max(1, numba.config.NUMBA_NUM_THREADS)
+        self.shape = (nx, ny)
+        self.solid = np.ascontiguousarray(solid, dtype=np.bool_)
+        self.base_flags = mac.solid_flags(solid)
+        self.phi_solid = mac.solid_fraction(solid)
+        self.X = np.ascontiguousarray(X, dtype=np.float64)
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.C = np.zeros((n, 2, 2))
+        self.Vg = np.zeros((n, 2))
+        self.dX = np.zeros((n, 2))
+        self.rho = np.zeros(n)
+        self.pp = np.zeros(n)
+        z = np.zeros
+        self.flags = self.base_flags.copy()
+        self.u, self.um, self.up, self.u_old = (z((nx + 1, ny)) for _ in range(4))
+        self.v, self.vm, self.vp, self.v_old = (z((nx, ny + 1)) for _ in range(4))
+        self.u_valid, self.u_mark = z((nx + 1, ny), np.int8), z((nx + 1, ny), np.int8)
+        self.v_valid, self.v_mark = z((nx, ny + 1), np.int8), z((nx, ny + 1), np.int8)
+        self.u_tmp, self.v_tmp = z((nx + 1, ny)), z((nx, ny + 1))
+        self.pum, self.pup = z((T, nx + 1, ny)), z((T, nx + 1, ny))
+        self.pvm, self.pvp = z((T, nx, ny + 1)), z((T, nx, ny + 1))
+        self.pphi = z((T, nx, ny))
+        self.phi, self.phi_all, self.e, self.target = (z((nx, ny)) for _ in range(4))
+        self.diag, self.ai, self.aj, self.b, self.q = (z((nx, ny)) for _ in range(5))
+        self.precon, self.r, self.zz, self.s, self.tmp = (z((nx, ny)) for _ in range(5))
+        self.start = z(nx * ny + 1, np.int64)
+        self.order = z(n, np.int64)
+        # last sub-step's diagnostics
+        self.pcg_iterations = 0
+        self.pcg_residual = 0.0
+
+
+def grid_velocities(ws: Workspace) -> None:
+    """Step 1: P2G, face velocities, cell flags, phi with the solids' share."""
+    transfer.p2g(ws.X, ws.V, ws.C, ws.um, ws.up, ws.vm, ws.vp, ws.phi, ws.pum, ws.pup, ws.pvm, ws.pvp, ws.pphi,
+                 numba.get_num_threads())
+    ws.flags[...] = ws.base_flags
+    mac.classify(ws.phi, ws.flags, mac.FLUID_FRACTION)
+    mac.normalize_faces(ws.up, ws.um, ws.flags, 0, ws.u, ws.u_valid)
+    mac.normalize_faces(ws.vp, ws.vm, ws.flags, 1, ws.v, ws.v_valid)
+    np.add(ws.phi, ws.phi_solid, out=ws.phi_all)
+
+
+def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
+    """Step 3: divergence target, assembly, MIC(0)-PCG, velocity update."""
+    if opt.volume == "off":
+        ws.target.fill(0.0)
+    else:
+        volume.divergence_target(ws.phi_all, ws.flags, opt.kappa, dt, opt.volume == "two_sided", ws.target)
+    projection.assemble(ws.flags, ws.u, ws.v, ws.target, ws.diag, ws.ai, ws.aj, ws.b)
+    ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.flags, ws.diag, ws.ai, ws.aj, ws.b, ws.q, ws.precon,
+                                                        ws.r, ws.zz, ws.s, ws.tmp, tol, max_iter)
+    projection.subtract_gradient(ws.flags, ws.q, ws.u, ws.v)
+
+
+def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, opt, mode: int, tol: float = 1e-8,
+            max_iter: int = 2000, timers: Timers = OFF) -> int:
+    """Advance the workspace's particles by dt (cell units); returns the particles moved out
+    of solids."""
+    with timers.section("p2g"):
+        grid_velocities(ws)
+        ws.u_old[...] = ws.u
+        ws.v_old[...] = ws.v
+    with timers.section("forces"):
+        if g[0] != 0.0:
+            mac.add_body_force(ws.u, ws.u_valid, g[0] * dt)
+        if g[1] != 0.0:
+            mac.add_body_force(ws.v, ws.v_valid, g[1] * dt)
+        viscosity.apply(ws.u, ws.u_valid, nu, dt, ws.u_tmp)
+        viscosity.apply(ws.v, ws.v_valid, nu, dt, ws.v_tmp)
+    with timers.section("projection"):
+        project(ws, dt, opt, tol, max_iter)
+    with timers.section("g2p"):
+        mac.extrapolate(ws.u, ws.u_old, ws.u_valid, ws.u_mark, 2)
+        mac.extrapolate(ws.v, ws.v_old, ws.v_valid, ws.v_mark, 2)
+        transfer.g2p(ws.X, ws.V, ws.C, ws.Vg, ws.u, ws.v, ws.u_old, ws.v_old, mode, opt.flip_ratio)
+    with timers.section("advection"):
+        n = advection.advect(ws.X, ws.V, ws.Vg, dt, ws.solid)
+    if opt.volume != "off":
+        with timers.section("volume"):
+            for _ in range(opt.shift_passes):
+                transfer.splat_weights(ws.X, ws.phi, ws.pphi, numba.get_num_threads())
+                np.add(ws.phi, ws.phi_solid, out=ws.phi_all)
+                volume.over_density(ws.phi_all, ws.flags, opt.volume == "two_sided", ws.e)
+                volume.shift_positions(ws.X, ws.e, opt.shift)
+            n += advection.keep_out(ws.X, ws.V, ws.solid)
+    return n
+
+
+def anti_clump(ws: Workspace, timers: Timers = OFF) -> tuple[int, int]:
+    """The frame's push-apart; returns (close pairs, particles moved out of solids)."""
+    with timers.section("clumping"):
+        nx, ny = ws.shape
+        clumping.cell_sort(ws.X, nx, ny, ws.start, ws.order)
+        pairs = clumping.push_apart(ws.X, nx, ny, ws.start, ws.order, clumping.R0, clumping.STRENGTH, ws.dX)
+        clumping.add_rows(ws.X, ws.dX)
+        return pairs, advection.keep_out(ws.X, ws.V, ws.solid)

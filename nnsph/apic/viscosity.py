@@ -1,0 +1,58 @@
+"""Explicit grid viscosity with WCSPH's own kinematic viscosity.
+
+nu = alpha h c0 / 8 (Monaghan 2005, Rep. Prog. Phys. 68, 1703: the shear viscosity of the
+artificial viscosity in 2D; `nnsph.grid.viscosity.monaghan_kinematic_viscosity`), about
+2.5 cells^2 / s on the thesis dam break. Per face grid, forward Euler of du/dt = nu lap u with
+the 5-point Laplacian over the face's valid neighbours (a face without a velocity of its own,
+or a solid face for the tangential direction, adds no flux: a free-slip, stress-free
+boundary). Stable for nu dt / dx^2 <= 1/4; a longer step is split into that many explicit
+sub-steps (`substeps`), so no implicit solve is needed at the frame's time scale
+(nu dt = 0.083 cells^2 at 30 fps).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit, prange
+
+from nnsph.apic import FASTMATH
+
+STABLE = 0.25  # nu dt / dx^2 bound of the explicit 2D 5-point scheme
+
+
+def substeps(nu_cells: float, dt: float) -> int:
+    """Explicit sub-steps that keep nu dt / dx^2 per sub-step <= STABLE (nu in cells^2 / s)."""
+    return max(1, math.ceil(nu_cells * dt / STABLE - 1e-12))
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _diffuse(u, valid, k, out):
+    n0, n1 = u.shape
+    for i in prange(n0):
+        for j in range(n1):
+            uf = u[i, j]
+            if valid[i, j] != 1:
+                out[i, j] = uf
+                continue
+            s = 0.0
+            if i > 0 and valid[i - 1, j] != 0:
+                s += u[i - 1, j] - uf
+            if i < n0 - 1 and valid[i + 1, j] != 0:
+                s += u[i + 1, j] - uf
+            if j > 0 and valid[i, j - 1] != 0:
+                s += u[i, j - 1] - uf
+            if j < n1 - 1 and valid[i, j + 1] != 0:
+                s += u[i, j + 1] - uf
+            out[i, j] = uf + k * s
+
+
+def apply(u, valid, nu_cells: float, dt: float, tmp) -> None:
+    """u += dt nu lap u on the faces with a velocity of their own (valid == 1), in place."""
+    if nu_cells <= 0.0:
+        return
+    n = substeps(nu_cells, dt)
+    k = nu_cells * dt / n
+    for _ in range(n):
+        _diffuse(u, valid, k, tmp)
+        u[...] = tmp
