@@ -152,17 +152,34 @@ def _gather(u, u_old, px, py, ox, oy):
     return s, d, 4.0 * cx, 4.0 * cy
 
 
+@njit(inline="always", fastmath=FASTMATH, cache=True)
+def linear(u, px, py, ox, oy):
+    """Bilinear interpolation of the face grid u (node offset (ox, oy)) at (px, py)."""
+    n0, n1 = u.shape
+    sx = min(max(px - ox, 0.0), n0 - 1.0)
+    sy = min(max(py - oy, 0.0), n1 - 1.0)
+    i = min(int(sx), n0 - 2)
+    j = min(int(sy), n1 - 2)
+    fx = sx - i
+    fy = sy - j
+    return ((1.0 - fx) * ((1.0 - fy) * u[i, j] + fy * u[i, j + 1])
+            + fx * ((1.0 - fy) * u[i + 1, j] + fy * u[i + 1, j + 1]))
+
+
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
 def g2p(X, V, C, Vg, u, v, u_old, v_old, mode, flip_ratio):
-    """Grid -> particles: Vg = interpolated grid velocity (what moves the particle); V and C
-    by the transfer `mode` (APIC, FLIP with `flip_ratio`, PIC)."""
+    """Grid -> particles: V and C by the transfer `mode` (APIC, FLIP with `flip_ratio`, PIC);
+    Vg = the bilinearly interpolated grid velocity, what moves the particle: it falls to 0
+    linearly at a solid face, so no particle crosses a wall in a step of less than a cell
+    (the quadratic B-spline's velocity does not vanish there: a particle on the wall still
+    gets 1/8 of the next face's inflow)."""
     for p in prange(X.shape[0]):
         px = X[p, 0]
         py = X[p, 1]
         su, du, cux, cuy = _gather(u, u_old, px, py, 0.0, 0.5)
         sv, dv, cvx, cvy = _gather(v, v_old, px, py, 0.5, 0.0)
-        Vg[p, 0] = su
-        Vg[p, 1] = sv
+        Vg[p, 0] = linear(u, px, py, 0.0, 0.5)
+        Vg[p, 1] = linear(v, px, py, 0.5, 0.0)
         if mode == FLIP:
             V[p, 0] = flip_ratio * (V[p, 0] + du) + (1.0 - flip_ratio) * su
             V[p, 1] = flip_ratio * (V[p, 1] + dv) + (1.0 - flip_ratio) * sv
