@@ -4,9 +4,13 @@ Everything here is in cell units: a cell (i, j) covers [i, i + 1) x [j, j + 1), 
 on the vertical face at (i, j + 1/2) (shape (nx + 1, ny)), v[i, j] on the horizontal face at
 (i + 1/2, j) (shape (nx, ny + 1)). Cell flags: SOLID from the scene's flag grid (walls and
 obstacles), FLUID where the quadratic B-spline volume fraction of the particles exceeds
-`FLUID_FRACTION`, AIR otherwise. A face touching a solid cell is a solid face: its normal
-velocity is 0 (free slip). A face is valid when particles gave it mass or it is a solid face;
-the others get velocities by extrapolation (`extrapolate`).
+`FLUID_FRACTION`, AIR otherwise. A face touching a solid cell is a solid face: no flow into the solid
+(free slip); beside an AIR cell flow away from it is kept (u . n >= 0 with n the solid's
+normal; Bridson 2015, 5.1, the separating wall; beside a FLUID cell the face stays 0, so the
+particles' noise pumps no fluid in through the floor). A solid face held at exactly 0 pins the normal
+velocity of every particle within its quadratic stencil (1.5 cells): a particle that touched
+the ceiling then never fell again. A face is valid when particles gave it mass or it is a
+solid face; the others get velocities by extrapolation (`extrapolate`).
 """
 
 from __future__ import annotations
@@ -17,6 +21,9 @@ from numba import njit, prange
 from nnsph.apic import FASTMATH
 
 AIR, FLUID, SOLID = 0, 1, 2
+# face states: no velocity yet, own velocity (mass from particles), solid face, extrapolated,
+# inside a solid (no velocity yet; extrapolated like NONE, a ghost at rest for no-slip viscosity)
+NONE, OWN, WALL, FILLED, INSIDE = 0, 1, 2, 3, 4
 FLUID_FRACTION = 0.3
 
 
@@ -67,16 +74,22 @@ def normalize_faces(mom, mass, flags, axis, u, valid):
                 b = flags[i, j] if j < ny else SOLID
             if a == SOLID and b == SOLID:
                 u[i, j] = 0.0
-                valid[i, j] = 0  # inside a solid: extrapolated from the fluid side (free slip)
+                valid[i, j] = INSIDE  # extrapolated from the fluid side (free slip)
             elif a == SOLID or b == SOLID:
-                u[i, j] = 0.0
-                valid[i, j] = 2  # a solid face: normal velocity 0
+                w = mom[i, j] / mass[i, j] if mass[i, j] > 1e-9 and a != FLUID and b != FLUID else 0.0
+                u[i, j] = max(w, 0.0) if a == SOLID else min(w, 0.0)  # only away from the solid
+                valid[i, j] = WALL
             elif mass[i, j] > 1e-9:
                 u[i, j] = mom[i, j] / mass[i, j]
-                valid[i, j] = 1
+                valid[i, j] = OWN
             else:
                 u[i, j] = 0.0
-                valid[i, j] = 0
+                valid[i, j] = NONE
+
+
+@njit(inline="always", fastmath=FASTMATH, cache=True)
+def _source(state):
+    return state == OWN or state == FILLED
 
 
 @njit(fastmath=FASTMATH, cache=True)
@@ -89,20 +102,20 @@ def extrapolate(u, u_old, valid, mark, layers):
         for i in range(n0):
             for j in range(n1):
                 mark[i, j] = 0
-                if valid[i, j] != 0:
+                if valid[i, j] != NONE and valid[i, j] != INSIDE:
                     continue
                 s = 0.0
                 c = 0
-                if i > 0 and valid[i - 1, j] != 0 and valid[i - 1, j] != 2:
+                if i > 0 and _source(valid[i - 1, j]):
                     s += u[i - 1, j]
                     c += 1
-                if i < n0 - 1 and valid[i + 1, j] != 0 and valid[i + 1, j] != 2:
+                if i < n0 - 1 and _source(valid[i + 1, j]):
                     s += u[i + 1, j]
                     c += 1
-                if j > 0 and valid[i, j - 1] != 0 and valid[i, j - 1] != 2:
+                if j > 0 and _source(valid[i, j - 1]):
                     s += u[i, j - 1]
                     c += 1
-                if j < n1 - 1 and valid[i, j + 1] != 0 and valid[i, j + 1] != 2:
+                if j < n1 - 1 and _source(valid[i, j + 1]):
                     s += u[i, j + 1]
                     c += 1
                 if c > 0:
@@ -112,7 +125,7 @@ def extrapolate(u, u_old, valid, mark, layers):
         for i in range(n0):
             for j in range(n1):
                 if mark[i, j]:
-                    valid[i, j] = 3
+                    valid[i, j] = FILLED
 
 
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
@@ -121,5 +134,23 @@ def add_body_force(u, valid, a):
     n0, n1 = u.shape
     for i in prange(n0):
         for j in range(n1):
-            if valid[i, j] == 1:
+            if valid[i, j] == OWN:
                 u[i, j] += a
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def add_body_force_solid(u, valid, flags, axis, a):
+    """u += a on solid faces (valid 2), then again only away from the solid: gravity pulls a
+    particle off the ceiling, not into the floor."""
+    n0, n1 = u.shape
+    nx, ny = flags.shape
+    for i in prange(n0):
+        for j in range(n1):
+            if valid[i, j] != WALL:
+                continue
+            lo = (flags[i - 1, j] if i > 0 else SOLID) if axis == 0 else (flags[i, j - 1] if j > 0 else SOLID)
+            hi = (flags[i, j] if i < nx else SOLID) if axis == 0 else (flags[i, j] if j < ny else SOLID)
+            if lo == FLUID or hi == FLUID:
+                continue  # beside a fluid cell the wall is closed (u = 0): no noise pumped in
+            w = u[i, j] + a
+            u[i, j] = max(w, 0.0) if lo == SOLID else min(w, 0.0)

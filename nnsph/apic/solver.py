@@ -41,6 +41,7 @@ class APICOptions(BaseModel):
     shift: float = Field(0.5, ge=0.0, le=2.0, description="position shift per unit over-density gradient [cells^2]")
     shift_passes: int = Field(2, ge=0, le=8)
     anti_clumping: bool = True
+    no_slip: bool | None = Field(None, description="viscosity against the walls; None: the scene's physics.boundary")
     viscosity: float | None = Field(None, ge=0.0, le=1e6,
                                     description="kinematic viscosity [length^2/s]; None: WCSPH's alpha h c0 / 8")
     tolerance: float = Field(1e-8, gt=0.0, le=1e-2, description="PCG relative residual (max norm)")
@@ -71,6 +72,7 @@ class APICSolver(Solver):
         nu = options.viscosity if options.viscosity is not None else monaghan_kinematic_viscosity(P.alpha, P.h, P.c0)
         self.nu_cells = nu / self.dx ** 2
         self.mode = transfer.TRANSFERS[options.transfer]
+        self.no_slip = P.no_slip if options.no_slip is None else options.no_slip
         self.frame_dt = 1.0 / scene.time.fps
         self.dt = self.frame_dt  # nominal: one sub-step per frame at rest
         self.time = 0.0
@@ -116,7 +118,7 @@ class APICSolver(Solver):
             n = max(1, math.ceil(remaining * speed / opt.cfl - 1e-9))
             dt = remaining / n
             with self.timers.section("step"):
-                self.n_clipped += step.substep(ws, dt, self.g, self.nu_cells, opt, self.mode, opt.tolerance,
+                self.n_clipped += step.substep(ws, dt, self.g, self.nu_cells, self.no_slip, opt, self.mode, opt.tolerance,
                                                opt.max_iterations, self.timers)
             cur = t if n == 1 else cur + dt
             self.steps += 1

@@ -55,8 +55,10 @@ class Workspace:
         self.pvm, self.pvp = z((T, nx, ny + 1)), z((T, nx, ny + 1))
         self.pphi = z((T, nx, ny))
         self.phi, self.phi_all, self.e, self.target = (z((nx, ny)) for _ in range(4))
-        self.diag, self.ai, self.aj, self.b, self.q = (z((nx, ny)) for _ in range(5))
-        self.precon, self.r, self.zz, self.s, self.tmp = (z((nx, ny)) for _ in range(5))
+        self.q = z((nx, ny))  # the last projection's q on the grid
+        self.index, self.cells, self.nbr = z((nx, ny), np.int64), z((nx * ny, 2), np.int64), z((nx * ny, 4), np.int64)
+        self.diag, self.b, self.qc, self.precon, self.r, self.zz, self.s, self.tmp = (z(nx * ny) for _ in range(8))
+        self.m = 0  # fluid cells of the last projection
         self.start = z(nx * ny + 1, np.int64)
         self.order = z(n, np.int64)
         # last sub-step's diagnostics
@@ -81,13 +83,14 @@ def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
         ws.target.fill(0.0)
     else:
         volume.divergence_target(ws.phi_all, ws.flags, opt.kappa, dt, opt.volume == "two_sided", ws.target)
-    projection.assemble(ws.flags, ws.u, ws.v, ws.target, ws.diag, ws.ai, ws.aj, ws.b)
-    ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.flags, ws.diag, ws.ai, ws.aj, ws.b, ws.q, ws.precon,
-                                                        ws.r, ws.zz, ws.s, ws.tmp, tol, max_iter)
+    ws.m = projection.assemble(ws.flags, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)
+    ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz,
+                                                        ws.s, ws.tmp, tol, max_iter)
+    projection.to_grid(ws.m, ws.cells, ws.qc, ws.q)
     projection.subtract_gradient(ws.flags, ws.q, ws.u, ws.v)
 
 
-def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, opt, mode: int, tol: float = 1e-8,
+def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, opt, mode: int, tol: float = 1e-8,
             max_iter: int = 2000, timers: Timers = OFF) -> int:
     """Advance the workspace's particles by dt (cell units); returns the particles moved out
     of solids."""
@@ -98,10 +101,12 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, opt, mode: int, 
     with timers.section("forces"):
         if g[0] != 0.0:
             mac.add_body_force(ws.u, ws.u_valid, g[0] * dt)
+            mac.add_body_force_solid(ws.u, ws.u_valid, ws.flags, 0, g[0] * dt)
         if g[1] != 0.0:
             mac.add_body_force(ws.v, ws.v_valid, g[1] * dt)
-        viscosity.apply(ws.u, ws.u_valid, nu, dt, ws.u_tmp)
-        viscosity.apply(ws.v, ws.v_valid, nu, dt, ws.v_tmp)
+            mac.add_body_force_solid(ws.v, ws.v_valid, ws.flags, 1, g[1] * dt)
+        viscosity.apply(ws.u, ws.u_valid, nu, dt, no_slip, ws.u_tmp)
+        viscosity.apply(ws.v, ws.v_valid, nu, dt, no_slip, ws.v_tmp)
     with timers.section("projection"):
         project(ws, dt, opt, tol, max_iter)
     with timers.section("g2p"):

@@ -3,9 +3,9 @@
 nu = alpha h c0 / 8 (Monaghan 2005, Rep. Prog. Phys. 68, 1703: the shear viscosity of the
 artificial viscosity in 2D; `nnsph.grid.viscosity.monaghan_kinematic_viscosity`), about
 2.5 cells^2 / s on the thesis dam break. Per face grid, forward Euler of du/dt = nu lap u with
-the 5-point Laplacian over the face's valid neighbours (a face without a velocity of its own,
-or a solid face for the tangential direction, adds no flux: a free-slip, stress-free
-boundary). Stable for nu dt / dx^2 <= 1/4; a longer step is split into that many explicit
+the 5-point Laplacian over the face's neighbours with a velocity (an empty face adds no flux:
+a stress-free surface; a face inside a wall is a ghost at rest for a no-slip scene, else
+adds no flux). Stable for nu dt / dx^2 <= 1/4; a longer step is split into that many explicit
 sub-steps (`substeps`), so no implicit solve is needed at the frame's time scale
 (nu dt = 0.083 cells^2 at 30 fps).
 """
@@ -17,6 +17,7 @@ import math
 from numba import njit, prange
 
 from nnsph.apic import FASTMATH
+from nnsph.apic.mac import INSIDE, NONE, OWN
 
 STABLE = 0.25  # nu dt / dx^2 bound of the explicit 2D 5-point scheme
 
@@ -26,33 +27,45 @@ def substeps(nu_cells: float, dt: float) -> int:
     return max(1, math.ceil(nu_cells * dt / STABLE - 1e-12))
 
 
+@njit(inline="always", fastmath=FASTMATH, cache=True)
+def _flux(u, valid, a, b, uf, no_slip):
+    state = valid[a, b]
+    if state == NONE:
+        return 0.0
+    if state == INSIDE:
+        return -uf if no_slip else 0.0  # a ghost at rest inside the wall, or no stress
+    return u[a, b] - uf
+
+
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _diffuse(u, valid, k, out):
+def _diffuse(u, valid, k, no_slip, out):
     n0, n1 = u.shape
     for i in prange(n0):
         for j in range(n1):
             uf = u[i, j]
-            if valid[i, j] != 1:
+            if valid[i, j] != OWN:
                 out[i, j] = uf
                 continue
             s = 0.0
-            if i > 0 and valid[i - 1, j] != 0:
-                s += u[i - 1, j] - uf
-            if i < n0 - 1 and valid[i + 1, j] != 0:
-                s += u[i + 1, j] - uf
-            if j > 0 and valid[i, j - 1] != 0:
-                s += u[i, j - 1] - uf
-            if j < n1 - 1 and valid[i, j + 1] != 0:
-                s += u[i, j + 1] - uf
+            if i > 0:
+                s += _flux(u, valid, i - 1, j, uf, no_slip)
+            if i < n0 - 1:
+                s += _flux(u, valid, i + 1, j, uf, no_slip)
+            if j > 0:
+                s += _flux(u, valid, i, j - 1, uf, no_slip)
+            if j < n1 - 1:
+                s += _flux(u, valid, i, j + 1, uf, no_slip)
             out[i, j] = uf + k * s
 
 
-def apply(u, valid, nu_cells: float, dt: float, tmp) -> None:
-    """u += dt nu lap u on the faces with a velocity of their own (valid == 1), in place."""
+def apply(u, valid, nu_cells: float, dt: float, no_slip: bool, tmp) -> None:
+    """u += dt nu lap u on the faces with a velocity of their own (OWN), in place; `no_slip`:
+    a tangential face inside a wall is a ghost at rest (the scene's physics.boundary, as WCSPH's
+    viscosity against its wall particles), else it adds no stress."""
     if nu_cells <= 0.0:
         return
     n = substeps(nu_cells, dt)
     k = nu_cells * dt / n
     for _ in range(n):
-        _diffuse(u, valid, k, tmp)
+        _diffuse(u, valid, k, no_slip, tmp)
         u[...] = tmp
