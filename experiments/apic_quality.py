@@ -16,56 +16,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-import nnsph
-from nnsph.apic.solver import APICOptions, APICSolver
+from nnsph.apic.record import run_frames
+from nnsph.apic.solver import APICOptions
 from nnsph.eval.bars import quality_bars
 from nnsph.eval.metrics import jsonable, pair_metrics, run_metrics
 from nnsph.eval.single import flow_direction
 from nnsph.io.atomic import write_json
-from nnsph.io.trajectory import FrameRecorder, read_trajectory, write_trajectory
+from nnsph.io.trajectory import read_trajectory, write_trajectory
 from nnsph.render import render_strip_rows
 from nnsph.run import simulate, write_run
-from nnsph.scene.config import load_scene, scene_to_toml
-from nnsph.solver import SolverError
+from nnsph.scene.config import load_scene
 from nnsph.sph.params import SPHParams
 
 SCENES = ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two_columns", "dam_break_wide",
           "docs/gridsim/scenes/dam_break_48x48.toml", "docs/gridsim/scenes/dam_break_128x64.toml")
 SHOWN = ("late_speed", "volume_error_mean", "nn_distance_q05", "clamped_fraction", "ejected_fraction",
          "density_error_mean")
-
-
-def run_apic(scene, frames: int, options: APICOptions):
-    """The frame loop of the solver contract (`nnsph.solver`) into a Trajectory of the WCSPH layout."""
-    P = SPHParams.from_scene(scene)
-    solver = APICSolver(scene, options=options)
-    nf, nb = solver.n_fluid, len(solver.boundary)
-    rec = FrameRecorder(frames, nf + nb)
-    x, v, f = np.zeros((nf + nb, 2)), np.zeros((nf + nb, 2)), np.zeros((nf + nb, 2))
-    rho, p = np.full(nf + nb, P.rho0), np.zeros(nf + nb)
-    x[nf:] = solver.boundary
-    status, t0 = "ok", time.perf_counter()
-    try:
-        for k in range(frames):
-            if k > 0:
-                solver.advance(k / scene.time.fps)
-            fr = solver.frame()
-            x[:nf], v[:nf], f[:nf], rho[:nf], p[:nf] = fr.x, fr.v, fr.f, fr.rho, fr.p
-            rec.record(k / scene.time.fps, x, v, f, rho, p)
-    except SolverError as err:
-        status = str(err)
-    seconds = time.perf_counter() - t0
-    kinds = np.concatenate([np.zeros(nf, np.int8), np.ones(nb, np.int8)])
-    attrs = {"solver": "apic", "cell_size": scene.dx, "domain_cells": list(scene.shape), "wall": scene.domain.wall,
-             "obstacles": np.array([[*o.min, *o.max] for o in scene.obstacle], np.float64).reshape(-1, 4),
-             "particle_mass": P.m, "rest_density": P.rho0, "dt": solver.dt, "status": status,
-             **solver.counters()}
-    return rec.to_trajectory(kinds, scene_to_toml(scene), nnsph.__version__, attrs), seconds, solver
 
 
 def main(argv=None) -> None:
@@ -98,7 +68,7 @@ def main(argv=None) -> None:
             res = simulate(scene, frames=frames, progress=False)
             write_run(d / "wcsph", scene, res)
             ref, ref_s = res.trajectory, res.seconds
-        traj, sec, solver = run_apic(scene, frames, options)
+        traj, solver, sec = run_frames(scene, frames, options)
         (d / "apic").mkdir(parents=True, exist_ok=True)
         write_trajectory(d / "apic" / "trajectory.h5", traj)
         direction = flow_direction(ref)

@@ -10,3 +10,5 @@ are Numba functions of arrays.
 
 # fastmath without nnan / ninf: a NaN must stay a NaN where a health check reads the result
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}  # a set: Numba takes no frozenset
+# Measured (numba 0.68): with these five flags together math.isfinite(nan) compiles to True
+# (each flag alone keeps it), so the health checks (`advection.health`) compile without fastmath.

@@ -2,7 +2,10 @@
 
 Particles move with the grid velocity interpolated at their position (`transfer.g2p`'s Vg:
 the divergence-free field, also for FLIP, whose particle velocity carries noise; Bridson 2015,
-7.6), forward Euler over the sub-step (at most `cfl` cells). A particle that ends in a solid
+7.6), by the trapezoidal rule x += dt (Vg_prev + Vg) / 2 over the sub-step (at most `cfl`
+cells), with Vg_prev the grid velocity the particle had at the start of the step: exact for
+a constant acceleration (a free fall is x0 + v0 t + g t^2 / 2 to round-off, whatever the
+sub-steps). A particle that ends in a solid
 cell is moved to the nearest point of the nearest non-solid cell, MARGIN cells inside it
 (the solid's normal for a flat wall, the corner's diagonal at a corner), and its velocity
 loses the component into the solid; each such particle-step counts in n_clipped.
@@ -64,12 +67,16 @@ def _push_out(X, V, p, solid):
 
 
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def advect(X, V, Vg, dt, solid):
-    """x += dt Vg, then out of the solids; returns the number of particles moved out."""
+def advect(X, V, Vg_prev, Vg, dt, solid):
+    """x += dt (Vg_prev + Vg) / 2, then out of the solids; Vg_prev = Vg for the next step;
+    returns the number of particles moved out."""
     n_clipped = 0
+    h = 0.5 * dt
     for p in prange(X.shape[0]):
-        X[p, 0] += dt * Vg[p, 0]
-        X[p, 1] += dt * Vg[p, 1]
+        X[p, 0] += h * (Vg_prev[p, 0] + Vg[p, 0])
+        X[p, 1] += h * (Vg_prev[p, 1] + Vg[p, 1])
+        Vg_prev[p, 0] = Vg[p, 0]
+        Vg_prev[p, 1] = Vg[p, 1]
         n_clipped += _push_out(X, V, p, solid)
     return n_clipped
 
@@ -83,7 +90,7 @@ def keep_out(X, V, solid):
     return n
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(parallel=True, fastmath=False, cache=True)  # FASTMATH's set together folds isfinite to True
 def health(X, V):
     """(number of particles with a non-finite position or velocity, max speed, first bad index)."""
     n_bad = 0

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from nnsph.apic import advection, step, transfer
+from nnsph.apic import advection, projection, step, transfer
 from nnsph.grid.viscosity import monaghan_kinematic_viscosity
 from nnsph.scene.config import Scene
 from nnsph.scene.seeding import initial_fluid
@@ -98,7 +98,8 @@ class APICSolver(Solver):
         transfer.interp_cells(ws.phi_all, ws.X, ws.rho)
         ws.rho *= self.params.rho0
         if self._q_valid:
-            transfer.interp_cells(ws.q, ws.X, ws.pp)
+            projection.pressure_field(ws.flags, ws.phi_q, ws.q, ws.q_ext)
+            transfer.interp_cells(ws.q_ext, ws.X, ws.pp)
             ws.pp *= self.params.rho0 * dx * dx / self.last_dt
         else:
             ws.pp.fill(0.0)

@@ -4,11 +4,11 @@ Sub-step of length dt (cell units):
 
 1. P2G (`transfer.p2g`): face masses and momenta, the volume fraction phi; face velocities
    (`mac.normalize_faces`); cells classified (`mac.classify`);
-2. gravity on every face with a velocity of its own; viscosity (`viscosity.apply`);
+2. viscosity (`viscosity.apply`), then gravity on every face with a velocity of its own;
 3. projection (`projection`) with the volume term's divergence target (`volume`);
 4. extrapolation into faces without a velocity (`mac.extrapolate`, 2 rings: the quadratic
    stencil reaches 1.5 cells);
-5. G2P (`transfer.g2p`) and motion (`advection.advect`);
+5. G2P (`transfer.g2p`) and motion (`advection.advect`, trapezoidal);
 6. volume shifts (`volume.shift_positions`, `passes` times, phi recomputed each time).
 
 A frame is as many sub-steps as the CFL bound needs (equal lengths, each moving a particle
@@ -41,6 +41,7 @@ class Workspace:
         self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.C = np.zeros((n, 2, 2))
         self.Vg = np.zeros((n, 2))
+        self.Vg_prev = self.V.copy()  # the grid velocity at the start of a step (first: v0)
         self.dX = np.zeros((n, 2))
         self.rho = np.zeros(n)
         self.pp = np.zeros(n)
@@ -54,7 +55,7 @@ class Workspace:
         self.pum, self.pup = z((T, nx + 1, ny)), z((T, nx + 1, ny))
         self.pvm, self.pvp = z((T, nx, ny + 1)), z((T, nx, ny + 1))
         self.pphi = z((T, nx, ny))
-        self.phi, self.phi_all, self.e, self.target = (z((nx, ny)) for _ in range(4))
+        self.phi, self.phi_all, self.e, self.target, self.q_ext, self.phi_q = (z((nx, ny)) for _ in range(6))
         self.q = z((nx, ny))  # the last projection's q on the grid
         self.index, self.cells, self.nbr = z((nx, ny), np.int64), z((nx * ny, 2), np.int64), z((nx * ny, 4), np.int64)
         self.diag, self.b, self.qc, self.precon, self.r, self.zz, self.s, self.tmp = (z(nx * ny) for _ in range(8))
@@ -83,11 +84,12 @@ def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
         ws.target.fill(0.0)
     else:
         volume.divergence_target(ws.phi_all, ws.flags, opt.kappa, dt, opt.volume == "two_sided", ws.target)
-    ws.m = projection.assemble(ws.flags, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)
+    ws.phi_q[...] = ws.phi_all  # the fractions of this projection (the ghost fluid's, for frame())
+    ws.m = projection.assemble(ws.flags, ws.phi_q, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)
     ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz,
                                                         ws.s, ws.tmp, tol, max_iter)
     projection.to_grid(ws.m, ws.cells, ws.qc, ws.q)
-    projection.subtract_gradient(ws.flags, ws.q, ws.u, ws.v)
+    projection.subtract_gradient(ws.flags, ws.phi_q, ws.q, ws.u, ws.v)
 
 
 def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, opt, mode: int, tol: float = 1e-8,
@@ -99,14 +101,16 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, o
         ws.u_old[...] = ws.u
         ws.v_old[...] = ws.v
     with timers.section("forces"):
+        # viscosity first, on the transferred velocity: after gravity a pool at rest moves at
+        # g dt until the projection, and no-slip walls would damp that into a circulation
+        viscosity.apply(ws.u, ws.u_valid, nu, dt, no_slip, ws.u_tmp)
+        viscosity.apply(ws.v, ws.v_valid, nu, dt, no_slip, ws.v_tmp)
         if g[0] != 0.0:
             mac.add_body_force(ws.u, ws.u_valid, g[0] * dt)
             mac.add_body_force_solid(ws.u, ws.u_valid, ws.flags, 0, g[0] * dt)
         if g[1] != 0.0:
             mac.add_body_force(ws.v, ws.v_valid, g[1] * dt)
             mac.add_body_force_solid(ws.v, ws.v_valid, ws.flags, 1, g[1] * dt)
-        viscosity.apply(ws.u, ws.u_valid, nu, dt, no_slip, ws.u_tmp)
-        viscosity.apply(ws.v, ws.v_valid, nu, dt, no_slip, ws.v_tmp)
     with timers.section("projection"):
         project(ws, dt, opt, tol, max_iter)
     with timers.section("g2p"):
@@ -114,7 +118,7 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, o
         mac.extrapolate(ws.v, ws.v_old, ws.v_valid, ws.v_mark, 2)
         transfer.g2p(ws.X, ws.V, ws.C, ws.Vg, ws.u, ws.v, ws.u_old, ws.v_old, mode, opt.flip_ratio)
     with timers.section("advection"):
-        n = advection.advect(ws.X, ws.V, ws.Vg, dt, ws.solid)
+        n = advection.advect(ws.X, ws.V, ws.Vg_prev, ws.Vg, dt, ws.solid)
     if opt.volume != "off":
         with timers.section("volume"):
             for _ in range(opt.shift_passes):
