@@ -70,7 +70,7 @@ def linear_solvers(scene, frames: int, repeats: int = 5) -> dict:
     for k in range(1, frames + 1):
         solver.advance(k / scene.time.fps)
     ws = solver.ws
-    step.grid_velocities(ws)
+    step.grid_velocities(ws, solver.g)
     ws.v[:, 1:-1] += -9.81 * solver.last_dt
     ws.target.fill(0.0)
     m = projection.assemble(ws.flags, ws.phi_all, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)

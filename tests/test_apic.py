@@ -116,7 +116,7 @@ def test_projection_leaves_divergence_below_tolerance():
     for k in range(1, 16):
         solver.advance(k / 30)
     ws, opt, tol = solver.ws, solver.options, 1e-8
-    step.grid_velocities(ws)
+    step.grid_velocities(ws, solver.g)
     mac.add_body_force(ws.v, ws.v_valid, -9.81 * 0.02)
     step.project(ws, 0.02, opt, tol, 2000)
     assert ws.pcg_iterations > 0
@@ -136,7 +136,7 @@ def test_mic0_pcg_agrees_with_spsolve():
     for k in range(1, 11):
         solver.advance(k / 30)
     ws = solver.ws
-    step.grid_velocities(ws)
+    step.grid_velocities(ws, solver.g)
     ws.target.fill(0.0)
     m = projection.assemble(ws.flags, ws.phi_all, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)
     it, res = projection.pcg(m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz, ws.s, ws.tmp, 1e-13, 5000)

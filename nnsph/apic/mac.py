@@ -5,9 +5,10 @@ on the vertical face at (i, j + 1/2) (shape (nx + 1, ny)), v[i, j] on the horizo
 (i + 1/2, j) (shape (nx, ny + 1)). Cell flags: SOLID from the scene's flag grid (walls and
 obstacles), FLUID where the quadratic B-spline volume fraction of the particles exceeds
 `FLUID_FRACTION`, AIR otherwise. A face touching a solid cell is a solid face: no flow into the solid
-(free slip); beside an AIR cell flow away from it is kept (u . n >= 0 with n the solid's
-normal; Bridson 2015, 5.1, the separating wall; beside a FLUID cell the face stays 0, so the
-particles' noise pumps no fluid in through the floor). A solid face held at exactly 0 pins the normal
+(free slip); beside an AIR cell, and on a ceiling (gravity pointing away from the solid),
+flow away from it is kept (u . n >= 0 with n the solid's normal; Bridson 2015, 5.1, the
+separating wall); beside a FLUID cell on a floor or a side wall the face stays 0, so the
+particles' noise pumps no fluid in through the floor. A solid face held at exactly 0 pins the normal
 velocity of every particle within its quadratic stencil (1.5 cells): a particle that touched
 the ceiling then never fell again. A face is valid when particles gave it mass or it is a
 solid face; the others get velocities by extrapolation (`extrapolate`).
@@ -58,8 +59,18 @@ def classify(phi, flags, threshold):
                 flags[i, j] = FLUID if phi[i, j] > threshold else AIR
 
 
+@njit(inline="always", fastmath=FASTMATH, cache=True)
+def _opens(a, b, g):
+    """Whether the solid face between cells a, b (one SOLID) may carry flow away from the solid:
+    beside an AIR cell, or where gravity (g, along the face's axis) points away from the solid
+    (a ceiling: a jet that hit it falls off again)."""
+    other = b if a == SOLID else a
+    away = 1.0 if a == SOLID else -1.0
+    return other == AIR or away * g > 0.0
+
+
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def normalize_faces(mom, mass, flags, axis, u, valid):
+def normalize_faces(mom, mass, flags, axis, g, u, valid):
     """u = momentum / mass where a face got mass, 0 elsewhere; solid faces (axis 0: vertical
     faces, between cells (i - 1, j) and (i, j); axis 1: horizontal) are 0 and valid."""
     n0, n1 = u.shape
@@ -76,7 +87,7 @@ def normalize_faces(mom, mass, flags, axis, u, valid):
                 u[i, j] = 0.0
                 valid[i, j] = INSIDE  # extrapolated from the fluid side (free slip)
             elif a == SOLID or b == SOLID:
-                w = mom[i, j] / mass[i, j] if mass[i, j] > 1e-9 and a != FLUID and b != FLUID else 0.0
+                w = mom[i, j] / mass[i, j] if mass[i, j] > 1e-9 and _opens(a, b, g) else 0.0
                 u[i, j] = max(w, 0.0) if a == SOLID else min(w, 0.0)  # only away from the solid
                 valid[i, j] = WALL
             elif mass[i, j] > 1e-9:
@@ -150,7 +161,7 @@ def add_body_force_solid(u, valid, flags, axis, a):
                 continue
             lo = (flags[i - 1, j] if i > 0 else SOLID) if axis == 0 else (flags[i, j - 1] if j > 0 else SOLID)
             hi = (flags[i, j] if i < nx else SOLID) if axis == 0 else (flags[i, j] if j < ny else SOLID)
-            if lo == FLUID or hi == FLUID:
-                continue  # beside a fluid cell the wall is closed (u = 0): no noise pumped in
+            if not _opens(lo, hi, a):
+                continue  # closed (u = 0): beside a fluid cell on a floor or a side wall
             w = u[i, j] + a
             u[i, j] = max(w, 0.0) if lo == SOLID else min(w, 0.0)

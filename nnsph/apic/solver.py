@@ -40,6 +40,7 @@ class APICOptions(BaseModel):
     kappa: float = Field(0.5, ge=0.0, le=2.0, description="share of the volume error removed per sub-step")
     shift: float = Field(0.5, ge=0.0, le=2.0, description="position shift per unit over-density gradient [cells^2]")
     shift_passes: int = Field(2, ge=0, le=8)
+    under: float = Field(0.25, ge=0.0, le=1.0, description="weight of an under-full interior cell (two_sided)")
     anti_clumping: bool = True
     no_slip: bool | None = Field(None, description="viscosity against the walls; None: the scene's physics.boundary")
     viscosity: float | None = Field(None, ge=0.0, le=1e6,

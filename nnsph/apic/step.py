@@ -67,14 +67,14 @@ class Workspace:
         self.pcg_residual = 0.0
 
 
-def grid_velocities(ws: Workspace) -> None:
+def grid_velocities(ws: Workspace, g: np.ndarray) -> None:
     """Step 1: P2G, face velocities, cell flags, phi with the solids' share."""
     transfer.p2g(ws.X, ws.V, ws.C, ws.um, ws.up, ws.vm, ws.vp, ws.phi, ws.pum, ws.pup, ws.pvm, ws.pvp, ws.pphi,
                  numba.get_num_threads())
     ws.flags[...] = ws.base_flags
     mac.classify(ws.phi, ws.flags, mac.FLUID_FRACTION)
-    mac.normalize_faces(ws.up, ws.um, ws.flags, 0, ws.u, ws.u_valid)
-    mac.normalize_faces(ws.vp, ws.vm, ws.flags, 1, ws.v, ws.v_valid)
+    mac.normalize_faces(ws.up, ws.um, ws.flags, 0, g[0], ws.u, ws.u_valid)
+    mac.normalize_faces(ws.vp, ws.vm, ws.flags, 1, g[1], ws.v, ws.v_valid)
     np.add(ws.phi, ws.phi_solid, out=ws.phi_all)
 
 
@@ -83,7 +83,8 @@ def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
     if opt.volume == "off":
         ws.target.fill(0.0)
     else:
-        volume.divergence_target(ws.phi_all, ws.flags, opt.kappa, dt, opt.volume == "two_sided", ws.target)
+        volume.divergence_target(ws.phi_all, ws.flags, opt.kappa, dt, opt.volume == "two_sided", opt.under,
+                                 ws.target)
     ws.phi_q[...] = ws.phi_all  # the fractions of this projection (the ghost fluid's, for frame())
     ws.m = projection.assemble(ws.flags, ws.phi_q, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)
     ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz,
@@ -97,7 +98,7 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, o
     """Advance the workspace's particles by dt (cell units); returns the particles moved out
     of solids."""
     with timers.section("p2g"):
-        grid_velocities(ws)
+        grid_velocities(ws, g)
         ws.u_old[...] = ws.u
         ws.v_old[...] = ws.v
     with timers.section("forces"):
@@ -124,7 +125,7 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, o
             for _ in range(opt.shift_passes):
                 transfer.splat_weights(ws.X, ws.phi, ws.pphi, numba.get_num_threads())
                 np.add(ws.phi, ws.phi_solid, out=ws.phi_all)
-                volume.over_density(ws.phi_all, ws.flags, opt.volume == "two_sided", ws.e)
+                volume.over_density(ws.phi_all, ws.flags, opt.volume == "two_sided", opt.under, ws.e)
                 volume.shift_positions(ws.X, ws.e, opt.shift)
             n += advection.keep_out(ws.X, ws.V, ws.solid)
     return n

@@ -41,8 +41,9 @@ def _interior(phi, flags, i, j, level):
 
 
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def divergence_target(phi, flags, kappa, dt, two_sided, out):
-    """The projection's divergence target (1.) on fluid cells, 0 elsewhere."""
+def divergence_target(phi, flags, kappa, dt, two_sided, under, out):
+    """The projection's divergence target (1.) on fluid cells, 0 elsewhere; an under-full
+    interior cell counts with weight `under`."""
     nx, ny = flags.shape
     for i in prange(nx):
         for j in range(ny):
@@ -52,12 +53,15 @@ def divergence_target(phi, flags, kappa, dt, two_sided, out):
             e = phi[i, j] - 1.0
             if not (two_sided and _interior(phi, flags, i, j, INTERIOR)):
                 e = max(e, 0.0)
+            elif e < 0.0:
+                e *= under
             out[i, j] = kappa * min(max(e, -CLIP), CLIP) / dt
 
 
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def over_density(phi, flags, two_sided, e):
-    """e = phi - 1 (two-sided in interior cells, compression only elsewhere), solids mirrored."""
+def over_density(phi, flags, two_sided, under, e):
+    """e = phi - 1 (two-sided in interior cells, under-fill weighted by `under`; compression
+    only elsewhere), solids mirrored."""
     nx, ny = flags.shape
     for i in prange(nx):
         for j in range(ny):
@@ -66,6 +70,8 @@ def over_density(phi, flags, two_sided, e):
             x = phi[i, j] - 1.0
             if not (two_sided and flags[i, j] == FLUID and _interior(phi, flags, i, j, INTERIOR)):
                 x = max(x, 0.0)
+            elif x < 0.0:
+                x *= under
             e[i, j] = x
     for i in prange(nx):
         for j in range(ny):
