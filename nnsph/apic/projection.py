@@ -16,7 +16,8 @@ cells are numbered in grid order (i, then j) into compact vectors with their 4 n
 numbers (-1: not fluid), so a solve costs the fluid, not the tank. Solved with
 MIC(0)-preconditioned conjugate gradients (Bridson 2015, fig. 5.3-5.5, tau = 0.97,
 sigma = 0.25; grid order makes the i - 1 and j - 1 neighbours come first) to a relative
-residual `tol` (max norm); `scipy_matrix` gives the same A to scipy (the agreement test in
+residual `tol` (max norm), started from the previous sub-step's q scaled to the new step (the
+pressure changes little between sub-steps: fewer iterations); `scipy_matrix` gives the same A to scipy (the agreement test in
 tests/test_apic.py, the solver timings in benchmarks/apic.py).
 """
 
@@ -128,17 +129,30 @@ def apply_A(m, nbr, diag, s, out):
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def pcg(m, nbr, diag, b, q, precon, r, z, s, tmp, tol, max_iter):
-    """MIC(0)-PCG for A q = b (q starts at 0); returns (iterations, max |residual| / max |b|),
-    iterations = -1 when it did not converge within max_iter."""
+def pcg(m, nbr, diag, b, q, precon, r, z, s, tmp, tol, max_iter, warm=False):
+    """MIC(0)-PCG for A q = b from q = 0, or from the q given (`warm`); returns (iterations,
+    max |residual| / max |b|), iterations = -1 when it did not converge within max_iter."""
     mic0(m, nbr, diag, precon)
     bmax = 0.0
     for k in range(m):
-        q[k] = 0.0
-        r[k] = b[k]
         bmax = max(bmax, abs(b[k]))
+    if not warm:
+        for k in range(m):
+            q[k] = 0.0
+            r[k] = b[k]
+    else:
+        apply_A(m, nbr, diag, q, r)
+        for k in range(m):
+            r[k] = b[k] - r[k]
     if not bmax > 0.0:
+        for k in range(m):
+            q[k] = 0.0
         return 0, 0.0 if bmax == 0.0 else bmax
+    rmax = 0.0
+    for k in range(m):
+        rmax = max(rmax, abs(r[k]))
+    if rmax <= tol * bmax:
+        return 0, rmax / bmax
     _apply_precon(m, nbr, precon, r, tmp, z)
     sigma = 0.0
     for k in range(m):
@@ -167,6 +181,14 @@ def pcg(m, nbr, diag, b, q, precon, r, z, s, tmp, tol, max_iter):
         for k in range(m):
             s[k] = z[k] + beta * s[k]
     return -1, rmax / bmax
+
+
+@njit(fastmath=FASTMATH, cache=True)
+def from_grid(m, cells, grid, scale, q):
+    """q = scale * grid at the fluid cells: the previous sub-step's solution as the initial
+    guess (q scales with the step, q = p dt / (rho0 dx^2): scale = dt / dt_previous)."""
+    for k in range(m):
+        q[k] = scale * grid[cells[k, 0], cells[k, 1]]
 
 
 @njit(fastmath=FASTMATH, cache=True)

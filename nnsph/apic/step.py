@@ -60,6 +60,7 @@ class Workspace:
         self.index, self.cells, self.nbr = z((nx, ny), np.int64), z((nx * ny, 2), np.int64), z((nx * ny, 4), np.int64)
         self.diag, self.b, self.qc, self.precon, self.r, self.zz, self.s, self.tmp = (z(nx * ny) for _ in range(8))
         self.m = 0  # fluid cells of the last projection
+        self.dt_q = 0.0  # its step (0: none yet, the next solve starts from q = 0)
         self.start = z(nx * ny + 1, np.int64)
         self.order = z(n, np.int64)
         # last sub-step's diagnostics
@@ -87,8 +88,12 @@ def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
                                  ws.target)
     ws.phi_q[...] = ws.phi_all  # the fractions of this projection (the ghost fluid's, for frame())
     ws.m = projection.assemble(ws.flags, ws.phi_q, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)
+    warm = ws.dt_q > 0.0
+    if warm:
+        projection.from_grid(ws.m, ws.cells, ws.q, dt / ws.dt_q, ws.qc)
     ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz,
-                                                        ws.s, ws.tmp, tol, max_iter)
+                                                        ws.s, ws.tmp, tol, max_iter, warm)
+    ws.dt_q = dt
     projection.to_grid(ws.m, ws.cells, ws.qc, ws.q)
     projection.subtract_gradient(ws.flags, ws.phi_q, ws.q, ws.u, ws.v)
 
