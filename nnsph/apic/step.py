@@ -109,8 +109,8 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, o
     with timers.section("forces"):
         # viscosity first, on the transferred velocity: after gravity a pool at rest moves at
         # g dt until the projection, and no-slip walls would damp that into a circulation
-        viscosity.apply(ws.u, ws.u_valid, nu, dt, no_slip, ws.u_tmp)
-        viscosity.apply(ws.v, ws.v_valid, nu, dt, no_slip, ws.v_tmp)
+        viscosity.apply(ws.u, ws.u_valid, ws.phi, 0, nu, dt, no_slip, ws.u_tmp)
+        viscosity.apply(ws.v, ws.v_valid, ws.phi, 1, nu, dt, no_slip, ws.v_tmp)
         if g[0] != 0.0:
             mac.add_body_force(ws.u, ws.u_valid, g[0] * dt)
             mac.add_body_force_solid(ws.u, ws.u_valid, ws.flags, 0, g[0] * dt)
