@@ -128,10 +128,69 @@ def apply_A(m, nbr, diag, s, out):
         out[k] = t
 
 
+PARALLEL_CELLS = 4096  # from this many fluid cells the vector operations run on all threads
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _apply_A_par(m, nbr, diag, s, out):
+    for k in prange(m):
+        t = diag[k] * s[k]
+        for c in range(4):
+            n = nbr[k, c]
+            if n >= 0:
+                t -= s[n]
+        out[k] = t
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _dot_par(m, a, b):
+    s = 0.0
+    for k in prange(m):
+        s += a[k] * b[k]
+    return s
+
+
+@njit(fastmath=FASTMATH, cache=True)
+def _dot(m, a, b):
+    s = 0.0
+    for k in range(m):
+        s += a[k] * b[k]
+    return s
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _update_par(m, q, r, s, z, alpha):
+    rmax = 0.0
+    for k in prange(m):
+        q[k] += alpha * s[k]
+        r[k] -= alpha * z[k]
+        rmax = max(rmax, abs(r[k]))
+    return rmax
+
+
+@njit(fastmath=FASTMATH, cache=True)
+def _update(m, q, r, s, z, alpha):
+    rmax = 0.0
+    for k in range(m):
+        q[k] += alpha * s[k]
+        r[k] -= alpha * z[k]
+        rmax = max(rmax, abs(r[k]))
+    return rmax
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _search_par(m, s, z, beta):
+    for k in prange(m):
+        s[k] = z[k] + beta * s[k]
+
+
 @njit(fastmath=FASTMATH, cache=True)
 def pcg(m, nbr, diag, b, q, precon, r, z, s, tmp, tol, max_iter, warm=False):
     """MIC(0)-PCG for A q = b from q = 0, or from the q given (`warm`); returns (iterations,
-    max |residual| / max |b|), iterations = -1 when it did not converge within max_iter."""
+    max |residual| / max |b|), iterations = -1 when it did not converge within max_iter.
+    The preconditioner's sweeps are sequential; from PARALLEL_CELLS fluid cells the products,
+    dot products and updates run on all threads."""
+    par = m >= PARALLEL_CELLS
     mic0(m, nbr, diag, precon)
     bmax = 0.0
     for k in range(m):
@@ -154,32 +213,29 @@ def pcg(m, nbr, diag, b, q, precon, r, z, s, tmp, tol, max_iter, warm=False):
     if rmax <= tol * bmax:
         return 0, rmax / bmax
     _apply_precon(m, nbr, precon, r, tmp, z)
-    sigma = 0.0
     for k in range(m):
         s[k] = z[k]
-        sigma += z[k] * r[k]
-    rmax = bmax
+    sigma = _dot(m, z, r)
     for it in range(1, max_iter + 1):
-        apply_A(m, nbr, diag, s, z)
-        zs = 0.0
-        for k in range(m):
-            zs += z[k] * s[k]
-        alpha = sigma / zs
-        rmax = 0.0
-        for k in range(m):
-            q[k] += alpha * s[k]
-            r[k] -= alpha * z[k]
-            rmax = max(rmax, abs(r[k]))
+        if par:
+            _apply_A_par(m, nbr, diag, s, z)
+            alpha = sigma / _dot_par(m, z, s)
+            rmax = _update_par(m, q, r, s, z, alpha)
+        else:
+            apply_A(m, nbr, diag, s, z)
+            alpha = sigma / _dot(m, z, s)
+            rmax = _update(m, q, r, s, z, alpha)
         if rmax <= tol * bmax or not rmax == rmax:
             return it, rmax / bmax
         _apply_precon(m, nbr, precon, r, tmp, z)
-        sigma_new = 0.0
-        for k in range(m):
-            sigma_new += z[k] * r[k]
+        sigma_new = _dot_par(m, z, r) if par else _dot(m, z, r)
         beta = sigma_new / sigma
         sigma = sigma_new
-        for k in range(m):
-            s[k] = z[k] + beta * s[k]
+        if par:
+            _search_par(m, s, z, beta)
+        else:
+            for k in range(m):
+                s[k] = z[k] + beta * s[k]
     return -1, rmax / bmax
 
 
