@@ -10,8 +10,8 @@ gridsim benchmark (docs/gridsim/scenes/dam_break_20k.toml, 2 threads). WCSPH run
 `nnsph.run.simulate`, APIC through `nnsph.apic.record.run_frames` (the same per-frame copy into
 a recorder); each after a 3-frame warm-up run. Target: APIC >= 10x WCSPH. Also: the per-operation
 split of an APIC run (`Timers`), and the linear solvers on projection systems taken from both
-dam breaks mid-run: the compiled MIC(0)-PCG against scipy's spsolve (SuperLU) and unpreconditioned
-scipy cg, to a relative residual of 1e-8. The CPU model is recorded in the JSON.
+dam breaks mid-run: the compiled MIC(0)-PCG and multigrid-PCG against scipy's spsolve (SuperLU)
+and unpreconditioned scipy cg, to a relative residual of 1e-8. The CPU model is recorded in the JSON.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from nnsph.apic import step
-from nnsph.apic import projection
+from nnsph.apic import multigrid, projection
 from nnsph.apic.record import run_frames
 from nnsph.apic.solver import APICOptions, APICSolver
 from nnsph.eval.compare import host_cpu
@@ -91,6 +91,11 @@ def linear_solvers(scene, frames: int, repeats: int = 5) -> dict:
     q_ref = spla.spsolve(A.tocsc(), b)
     err = lambda q: float(np.abs(q - q_ref).max() / np.abs(q_ref).max())  # noqa: E731
     out["mic0_pcg"] = {"ms": ms, "iterations": int(it), "rel_error_vs_spsolve": err(ws.qc[:m])}
+    H = multigrid.Hierarchy(*ws.shape)
+    ms, (it, res) = best(lambda: multigrid.mgpcg(ws.flags, m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz,
+                                                 ws.s, ws.tmp, H.shape, H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r,
+                                                 1e-8, 5000))
+    out["multigrid_pcg"] = {"ms": ms, "iterations": int(it), "rel_error_vs_spsolve": err(ws.qc[:m])}
     ms, q = best(lambda: spla.spsolve(A.tocsc(), b))
     out["scipy_spsolve"] = {"ms": ms}
     ms, (q, info) = best(lambda: spla.cg(A, b, rtol=1e-8, maxiter=20000))
@@ -125,7 +130,8 @@ def main() -> None:
         numba.set_num_threads(1)
         solvers[scene.name] = ls = linear_solvers(scene, min(frames, 60))
         print(f"  projection ({ls['fluid_cells']} fluid cells): MIC(0)-PCG {ls['mic0_pcg']['ms']:.3f} ms "
-              f"({ls['mic0_pcg']['iterations']} it), scipy spsolve {ls['scipy_spsolve']['ms']:.3f} ms, "
+              f"({ls['mic0_pcg']['iterations']} it), multigrid-PCG {ls['multigrid_pcg']['ms']:.3f} ms "
+              f"({ls['multigrid_pcg']['iterations']} it), scipy spsolve {ls['scipy_spsolve']['ms']:.3f} ms, "
               f"scipy cg {ls['scipy_cg']['ms']:.3f} ms", flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     out = write_json(Path(a.out), {"cpu": host_cpu(), "target": TARGET, "runs": runs, "linear_solvers": solvers},

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from nnsph.apic import mac, projection, step
+from nnsph.apic import mac, multigrid, projection, step
 from nnsph.apic.record import run_frames
 from nnsph.apic.solver import APICOptions, APICSolver
 from nnsph.eval.single import escaped, in_solids, late_speed, volume_error
@@ -110,9 +110,10 @@ def test_free_fall_is_exact():
     assert solver.counters()["n_clipped"] == 0
 
 
-def test_projection_leaves_divergence_below_tolerance():
+@pytest.mark.parametrize("pressure_solver", ["mic0", "mgpcg"])
+def test_projection_leaves_divergence_below_tolerance(pressure_solver):
     scene = _dam()
-    solver = APICSolver(scene)
+    solver = APICSolver(scene, options=APICOptions(pressure_solver=pressure_solver))
     for k in range(1, 16):
         solver.advance(k / 30)
     ws, opt, tol = solver.ws, solver.options, 1e-8
@@ -128,7 +129,7 @@ def test_projection_leaves_divergence_below_tolerance():
     assert np.abs(div - ws.target)[fluid].max() < 1e-6  # cells / s, against velocities of ~10
 
 
-def test_mic0_pcg_agrees_with_spsolve():
+def test_pcg_solvers_agree_with_spsolve():
     import scipy.sparse.linalg as spla
 
     scene = _dam()
@@ -143,6 +144,11 @@ def test_mic0_pcg_agrees_with_spsolve():
     assert it > 0 and res <= 1e-13
     A = projection.scipy_matrix(m, ws.nbr, ws.diag)
     q = spla.spsolve(A.tocsc(), ws.b[:m])
+    assert np.abs(ws.qc[:m] - q).max() <= 1e-8 * np.abs(q).max()
+    H = multigrid.Hierarchy(*ws.shape)  # and the multigrid-preconditioned CG (the solver from 6000 fluid cells)
+    it, res = multigrid.mgpcg(ws.flags, m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz, ws.s, ws.tmp, H.shape,
+                              H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r, 1e-13, 500)
+    assert 0 < it < 30 and res <= 1e-13
     assert np.abs(ws.qc[:m] - q).max() <= 1e-8 * np.abs(q).max()
 
 

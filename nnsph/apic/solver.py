@@ -45,6 +45,8 @@ class APICOptions(BaseModel):
     no_slip: bool | None = Field(None, description="viscosity against the walls; None: the scene's physics.boundary")
     viscosity: float | None = Field(None, ge=0.0, le=1e6,
                                     description="kinematic viscosity [length^2/s]; None: WCSPH's alpha h c0 / 8")
+    pressure_solver: Literal["auto", "mic0", "mgpcg"] = Field(
+        "auto", description="projection solver: MIC(0)-PCG, multigrid-PCG, or auto (by fluid cells, measured)")
     tolerance: float = Field(1e-8, gt=0.0, le=1e-2, description="PCG relative residual (max norm)")
     max_iterations: int = Field(2000, ge=10, le=100_000)
 

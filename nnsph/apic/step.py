@@ -21,8 +21,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from nnsph.apic import advection, clumping, mac, projection, transfer, viscosity, volume
+from nnsph.apic import advection, clumping, mac, multigrid, projection, transfer, viscosity, volume
 from nnsph.util.timers import OFF, Timers
+
+
+# "auto" solver: MIC(0)-PCG below this many fluid cells, multigrid-PCG from it (benchmarks/apic.py:
+# MIC(0) 5x faster at 500-1000 fluid cells, multigrid 2.5x faster at 20k; docs/apic.md)
+MULTIGRID_CELLS = 6000
 
 
 class Workspace:
@@ -60,6 +65,7 @@ class Workspace:
         self.index, self.cells, self.nbr = z((nx, ny), np.int64), z((nx * ny, 2), np.int64), z((nx * ny, 4), np.int64)
         self.diag, self.b, self.qc, self.precon, self.r, self.zz, self.s, self.tmp = (z(nx * ny) for _ in range(8))
         self.m = 0  # fluid cells of the last projection
+        self.hierarchy = multigrid.Hierarchy(nx, ny)
         self.dt_q = 0.0  # its step (0: none yet, the next solve starts from q = 0)
         self.start = z(nx * ny + 1, np.int64)
         self.order = z(n, np.int64)
@@ -91,8 +97,14 @@ def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
     warm = ws.dt_q > 0.0
     if warm:
         projection.from_grid(ws.m, ws.cells, ws.q, dt / ws.dt_q, ws.qc)
-    ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz,
-                                                        ws.s, ws.tmp, tol, max_iter, warm)
+    if opt.pressure_solver == "mgpcg" or (opt.pressure_solver == "auto" and ws.m >= MULTIGRID_CELLS):
+        H = ws.hierarchy
+        ws.pcg_iterations, ws.pcg_residual = multigrid.mgpcg(
+            ws.flags, ws.m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz, ws.s, ws.tmp, H.shape, H.off,
+            H.flags, H.diag, H.inv, H.x, H.b, H.r, tol, max_iter, warm)
+    else:
+        ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r,
+                                                            ws.zz, ws.s, ws.tmp, tol, max_iter, warm)
     ws.dt_q = dt
     projection.to_grid(ws.m, ws.cells, ws.qc, ws.q)
     projection.subtract_gradient(ws.flags, ws.phi_q, ws.q, ws.u, ws.v)
