@@ -6,7 +6,8 @@ The system is `projection.assemble`'s (compact fluid-cell vectors). The precondi
 V-cycle on a hierarchy of cell grids: level 0 is the scene's grid with the assembled diagonal
 (ghost-fluid terms included); a coarse cell is AIR (Dirichlet) if any of its 2 x 2 children is
 air, else FLUID if any child is fluid, else SOLID (McAdams et al.), with the direct 5-point
-operator of the coarse grid (diag = non-solid neighbours). Restriction sums the children's
+operator of the coarse grid (diag = non-solid neighbours); from PARALLEL_CELLS cells a level's
+smoothing, restriction and prolongation, and the CG vector operations, run on all threads. Restriction sums the children's
 residuals, prolongation copies a coarse correction to its fluid children (the unscaled operators
 make A_2h e = sum r the coarse equation), smoothing is red-black Gauss-Seidel (red, black before
 the coarse correction, black, red after: the V-cycle is symmetric, as CG needs), the coarsest
@@ -16,11 +17,12 @@ level gets COARSE_SWEEPS symmetric sweeps. Levels are packed into flat arrays wi
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from nnsph.apic import FASTMATH
 from nnsph.apic.mac import AIR, FLUID, SOLID
-from nnsph.apic.projection import apply_A
+from nnsph.apic.projection import PARALLEL_CELLS, _apply_A_par, _dot, _dot_par, _search_par, _update, \
+    _update_par, apply_A
 
 SWEEPS, COARSE_SWEEPS, MIN_CELLS = 1, 5, 4
 
@@ -91,7 +93,7 @@ def build(flags0, m, cells, diag0, shape, off, flags, diag, inv):
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def _gs(inv, x, b, o, nxl, nyl, colour):
+def _gs_serial(inv, x, b, o, nxl, nyl, colour):
     w = nyl + 2
     for i in range(nxl):
         c0 = _at(o, nyl, i, 0)
@@ -100,13 +102,57 @@ def _gs(inv, x, b, o, nxl, nyl, colour):
             x[c] = (b[c] + x[c - w] + x[c + w] + x[c - 1] + x[c + 1]) * inv[c]
 
 
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _gs_parallel(inv, x, b, o, nxl, nyl, colour):
+    w = nyl + 2
+    for i in prange(nxl):  # one colour's cells depend only on the other colour's
+        c0 = _at(o, nyl, i, 0)
+        for j in range((i + colour) % 2, nyl, 2):
+            c = c0 + j
+            x[c] = (b[c] + x[c - w] + x[c + w] + x[c - 1] + x[c + 1]) * inv[c]
+
+
+@njit(fastmath=FASTMATH, cache=True)
+def _gs(inv, x, b, o, nxl, nyl, colour):
+    """One red-black Gauss-Seidel half-sweep (x = 0 stays off the fluid: inv = 0 there); on
+    all threads from PARALLEL_CELLS cells."""
+    if nxl * nyl >= PARALLEL_CELLS:
+        _gs_parallel(inv, x, b, o, nxl, nyl, colour)
+    else:
+        _gs_serial(inv, x, b, o, nxl, nyl, colour)
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _restrict(diag, inv, x, b, o, nxl, nyl, co, cx, cy):
+    """Coarse b = sum of the fine fluid children's residuals (gathered per coarse cell)."""
+    w = nyl + 2
+    for ci in prange(cx):
+        for cj in range(cy):
+            s = 0.0
+            for i in range(2 * ci, min(2 * ci + 2, nxl)):
+                for j in range(2 * cj, min(2 * cj + 2, nyl)):
+                    c = _at(o, nyl, i, j)
+                    if inv[c] != 0.0:
+                        s += b[c] - diag[c] * x[c] + x[c - w] + x[c + w] + x[c - 1] + x[c + 1]
+            b[_at(co, cy, ci, cj)] = s
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def _prolong(inv, x, o, nxl, nyl, co, cy):
+    for i in prange(nxl):
+        c0 = _at(o, nyl, i, 0)
+        for j in range(nyl):
+            c = c0 + j
+            if inv[c] != 0.0:
+                x[c] += x[_at(co, cy, i // 2, j // 2)]
+
+
 @njit(fastmath=FASTMATH, cache=True)
 def vcycle(shape, off, flags, diag, inv, x, b, r):
     """x = V-cycle(b) on all levels (b of level 0 given; the others are computed)."""
     nlev = shape.shape[0]
     for lv in range(nlev):
         nxl, nyl, o = shape[lv, 0], shape[lv, 1], off[lv]
-        w = nyl + 2
         x[o:off[lv + 1]] = 0.0
         if lv == nlev - 1:
             for _ in range(COARSE_SWEEPS):
@@ -119,22 +165,11 @@ def vcycle(shape, off, flags, diag, inv, x, b, r):
             _gs(inv, x, b, o, nxl, nyl, 0)
             _gs(inv, x, b, o, nxl, nyl, 1)
         cx, cy, co = shape[lv + 1, 0], shape[lv + 1, 1], off[lv + 1]
-        b[co:off[lv + 2]] = 0.0
-        for i in range(nxl):
-            c0 = _at(o, nyl, i, 0)
-            for j in range(nyl):
-                c = c0 + j
-                if inv[c] != 0.0:
-                    b[_at(co, cy, i // 2, j // 2)] += b[c] - diag[c] * x[c] + x[c - w] + x[c + w] + x[c - 1] + x[c + 1]
+        _restrict(diag, inv, x, b, o, nxl, nyl, co, cx, cy)
     for lv in range(nlev - 2, -1, -1):
         nxl, nyl, o = shape[lv, 0], shape[lv, 1], off[lv]
         cy, co = shape[lv + 1, 1], off[lv + 1]
-        for i in range(nxl):
-            c0 = _at(o, nyl, i, 0)
-            for j in range(nyl):
-                c = c0 + j
-                if inv[c] != 0.0:
-                    x[c] += x[_at(co, cy, i // 2, j // 2)]
+        _prolong(inv, x, o, nxl, nyl, co, cy)
         for _ in range(SWEEPS):
             _gs(inv, x, b, o, nxl, nyl, 1)
             _gs(inv, x, b, o, nxl, nyl, 0)
@@ -181,25 +216,25 @@ def mgpcg(flags0, m, cells, nbr, diag0, bvec, q, r, z, s, tmp, shape, off, flags
     for k in range(m):
         s[k] = z[k]
         sigma += z[k] * r[k]
+    par = m >= PARALLEL_CELLS
     for it in range(1, max_iter + 1):
-        apply_A(m, nbr, diag0, s, z)
-        zs = 0.0
-        for k in range(m):
-            zs += z[k] * s[k]
-        alpha = sigma / zs
-        rmax = 0.0
-        for k in range(m):
-            q[k] += alpha * s[k]
-            r[k] -= alpha * z[k]
-            rmax = max(rmax, abs(r[k]))
+        if par:
+            _apply_A_par(m, nbr, diag0, s, z)
+            alpha = sigma / _dot_par(m, z, s)
+            rmax = _update_par(m, q, r, s, z, alpha)
+        else:
+            apply_A(m, nbr, diag0, s, z)
+            alpha = sigma / _dot(m, z, s)
+            rmax = _update(m, q, r, s, z, alpha)
         if rmax <= tol * bmax or not rmax == rmax:
             return it, rmax / bmax
         _precon(m, cells, ny, shape, off, flags, diag, inv, x, b, rr, r, z)
-        sigma_new = 0.0
-        for k in range(m):
-            sigma_new += z[k] * r[k]
+        sigma_new = _dot_par(m, z, r) if par else _dot(m, z, r)
         beta = sigma_new / sigma
         sigma = sigma_new
-        for k in range(m):
-            s[k] = z[k] + beta * s[k]
+        if par:
+            _search_par(m, s, z, beta)
+        else:
+            for k in range(m):
+                s[k] = z[k] + beta * s[k]
     return -1, rmax / bmax
