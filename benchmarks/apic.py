@@ -87,14 +87,14 @@ def linear_solvers(scene, frames: int, repeats: int = 5) -> dict:
         return 1e3 * min(ts), r
 
     ms, (it, res) = best(lambda: projection.pcg(m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz, ws.s,
-                                                ws.tmp, 1e-8, 5000))
+                                                ws.tmp, 1e-8, 5000, False))
     q_ref = spla.spsolve(A.tocsc(), b)
     err = lambda q: float(np.abs(q - q_ref).max() / np.abs(q_ref).max())  # noqa: E731
     out["mic0_pcg"] = {"ms": ms, "iterations": int(it), "rel_error_vs_spsolve": err(ws.qc[:m])}
     H = multigrid.Hierarchy(*ws.shape)
     ms, (it, res) = best(lambda: multigrid.mgpcg(ws.flags, m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz,
                                                  ws.s, ws.tmp, H.shape, H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r,
-                                                 1e-8, 5000))
+                                                 1e-8, 5000, False))
     out["multigrid_pcg"] = {"ms": ms, "iterations": int(it), "rel_error_vs_spsolve": err(ws.qc[:m])}
     ms, q = best(lambda: spla.spsolve(A.tocsc(), b))
     out["scipy_spsolve"] = {"ms": ms}

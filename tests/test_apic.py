@@ -140,14 +140,15 @@ def test_pcg_solvers_agree_with_spsolve():
     step.grid_velocities(ws, solver.g)
     ws.target.fill(0.0)
     m = projection.assemble(ws.flags, ws.phi_all, ws.u, ws.v, ws.target, ws.index, ws.cells, ws.nbr, ws.diag, ws.b)
-    it, res = projection.pcg(m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz, ws.s, ws.tmp, 1e-13, 5000)
+    it, res = projection.pcg(m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz, ws.s, ws.tmp, 1e-13, 5000,
+                             False)
     assert it > 0 and res <= 1e-13
     A = projection.scipy_matrix(m, ws.nbr, ws.diag)
     q = spla.spsolve(A.tocsc(), ws.b[:m])
     assert np.abs(ws.qc[:m] - q).max() <= 1e-8 * np.abs(q).max()
     H = multigrid.Hierarchy(*ws.shape)  # and the multigrid-preconditioned CG (the solver from 6000 fluid cells)
     it, res = multigrid.mgpcg(ws.flags, m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz, ws.s, ws.tmp, H.shape,
-                              H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r, 1e-13, 500)
+                              H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r, 1e-13, 500, False)
     assert 0 < it < 30 and res <= 1e-13
     assert np.abs(ws.qc[:m] - q).max() <= 1e-8 * np.abs(q).max()
 
