@@ -7,11 +7,12 @@ V-cycle on a hierarchy of cell grids: level 0 is the scene's grid with the assem
 (ghost-fluid terms included); a coarse cell is AIR (Dirichlet) if any of its 2 x 2 children is
 air, else FLUID if any child is fluid, else SOLID (McAdams et al.), with the direct 5-point
 operator of the coarse grid (diag = non-solid neighbours); from PARALLEL_CELLS cells a level's
-smoothing, restriction and prolongation, and the CG vector operations, run on all threads. Restriction sums the children's
-residuals, prolongation copies a coarse correction to its fluid children (the unscaled operators
-make A_2h e = sum r the coarse equation), smoothing is red-black Gauss-Seidel (red, black before
-the coarse correction, black, red after: the V-cycle is symmetric, as CG needs), the coarsest
-level gets COARSE_SWEEPS symmetric sweeps. Levels are packed into flat arrays with offsets.
+smoothing, restriction and prolongation, and the CG vector operations, run on all threads.
+Restriction sums the children's residuals, prolongation copies a coarse correction to its fluid
+children (the unscaled operators make A_2h e = sum r the coarse equation), smoothing is red-
+black Gauss-Seidel (red, black before the coarse correction, black, red after: the V-cycle is
+symmetric, as CG needs), the coarsest level gets COARSE_SWEEPS symmetric sweeps. Levels are
+packed into flat arrays with offsets.
 """
 
 from __future__ import annotations

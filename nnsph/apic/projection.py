@@ -1,24 +1,24 @@
-"""Pressure projection: the Poisson solve that makes the face velocities divergence-free
-(Bridson 2015, "Fluid simulation for computer graphics", ch. 5).
+"""Pressure projection: the Poisson solve that makes the face velocities divergence-free (Bridson
+2015, "Fluid simulation for computer graphics", ch. 5).
 
 Cell units, dx = 1. Unknown q [cells^2 / s] on FLUID cells, q = 0 at the free surface (AIR,
-Dirichlet), no flux through solid faces (Neumann); the update is u_f -= q_b - q_a across
-every non-solid face between cells a, b with a fluid side. With div the discrete divergence
-of the face velocities and `target` a prescribed divergence (the volume term,
-`nnsph.apic.volume`), the system on the fluid cells is
+Dirichlet), no flux through solid faces (Neumann); the update is u_f -= q_b - q_a across every
+non-solid face between cells a, b with a fluid side. With div the discrete divergence of the
+face velocities and `target` a prescribed divergence (the volume term, `nnsph.apic.volume`), the
+system on the fluid cells is
 
     A q = target - div u*,  A_cc = non-solid neighbours of c,  A_cn = -1 for fluid neighbours n
 
 (SPD when every fluid region touches air), with the ghost-fluid surface (`theta`: q = 0 where
 the volume fraction crosses 1/2, not at the air cell's centre; an air neighbour adds 1 / theta
-to the diagonal and the same jump to the face update). In WCSPH units p = rho0 dx^2 q / dt. The fluid
-cells are numbered in grid order (i, then j) into compact vectors with their 4 neighbours'
+to the diagonal and the same jump to the face update). In WCSPH units p = rho0 dx^2 q / dt. The
+fluid cells are numbered in grid order (i, then j) into compact vectors with their 4 neighbours'
 numbers (-1: not fluid), so a solve costs the fluid, not the tank. Solved with
-MIC(0)-preconditioned conjugate gradients (Bridson 2015, fig. 5.3-5.5, tau = 0.97,
-sigma = 0.25; grid order makes the i - 1 and j - 1 neighbours come first) to a relative
-residual `tol` (max norm), started from the previous sub-step's q scaled to the new step (the
-pressure changes little between sub-steps: fewer iterations); `scipy_matrix` gives the same A to scipy (the agreement test in
-tests/test_apic.py, the solver timings in benchmarks/apic.py).
+MIC(0)-preconditioned conjugate gradients (Bridson 2015, fig. 5.3-5.5, tau = 0.97, sigma = 0.25;
+grid order makes the i - 1 and j - 1 neighbours come first) to a relative residual `tol` (max
+norm), started from the previous sub-step's q scaled to the new step (the pressure changes
+little between sub-steps: fewer iterations); `scipy_matrix` gives the same A to scipy (the
+agreement test in tests/test_apic.py, the solver timings in benchmarks/apic.py).
 """
 
 from __future__ import annotations

@@ -122,8 +122,8 @@ class APICSolver(Solver):
             n = max(1, math.ceil(remaining * speed / opt.cfl - 1e-9))
             dt = remaining / n
             with self.timers.section("step"):
-                self.n_clipped += step.substep(ws, dt, self.g, self.nu_cells, self.no_slip, opt, self.mode, opt.tolerance,
-                                               opt.max_iterations, self.timers)
+                self.n_clipped += step.substep(ws, dt, self.g, self.nu_cells, self.no_slip, opt, self.mode,
+                                               opt.tolerance, opt.max_iterations, self.timers)
             cur = t if n == 1 else cur + dt
             self.steps += 1
             self.timers.steps += 1
