@@ -36,7 +36,7 @@ class APICOptions(BaseModel):
     transfer: Literal["apic", "flip", "pic"] = "apic"
     flip_ratio: float = Field(0.95, ge=0.0, le=1.0, description="FLIP share of the FLIP/PIC blend")
     cfl: float = Field(1.0, gt=0.0, le=4.0, description="cells a particle may move per sub-step")
-    volume: Literal["off", "one_sided", "two_sided"] = "two_sided"
+    volume: Literal["off", "one_sided", "two_sided", "idp"] = "two_sided"
     kappa: float = Field(0.5, ge=0.0, le=2.0, description="share of the volume error removed per sub-step")
     shift: float = Field(0.5, ge=0.0, le=2.0, description="position shift per unit over-density gradient [cells^2]")
     shift_passes: int = Field(2, ge=0, le=8)

@@ -52,6 +52,8 @@ class Workspace:
         self.pp = np.zeros(n)
         z = np.zeros
         self.flags = self.base_flags.copy()
+        self.flags_idp = self.base_flags.copy()  # the IDP solve's cells (positions after the motion)
+        self.flags_solve = self.flags
         self.u, self.um, self.up, self.u_old = (z((nx + 1, ny)) for _ in range(4))
         self.v, self.vm, self.vp, self.v_old = (z((nx, ny + 1)) for _ in range(4))
         self.u_valid, self.u_mark = z((nx + 1, ny), np.int8), z((nx + 1, ny), np.int8)
@@ -60,7 +62,7 @@ class Workspace:
         self.pum, self.pup = z((T, nx + 1, ny)), z((T, nx + 1, ny))
         self.pvm, self.pvp = z((T, nx, ny + 1)), z((T, nx, ny + 1))
         self.pphi = z((T, nx, ny))
-        self.phi, self.phi_all, self.e, self.target, self.q_ext, self.phi_q = (z((nx, ny)) for _ in range(6))
+        self.phi, self.phi_all, self.e, self.target, self.q_ext, self.phi_q, self.lam = (z((nx, ny)) for _ in range(7))
         self.q = z((nx, ny))  # the last projection's q on the grid
         self.index, self.cells, self.nbr = z((nx, ny), np.int64), z((nx * ny, 2), np.int64), z((nx * ny, 4), np.int64)
         self.diag, self.b, self.qc, self.precon, self.r, self.zz, self.s, self.tmp = (z(nx * ny) for _ in range(8))
@@ -87,7 +89,7 @@ def grid_velocities(ws: Workspace, g: np.ndarray) -> None:
 
 def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
     """Step 3: divergence target, assembly, MIC(0)-PCG, velocity update."""
-    if opt.volume == "off":
+    if opt.volume in ("off", "idp"):
         ws.target.fill(0.0)
     else:
         volume.divergence_target(ws.phi_all, ws.flags, opt.kappa, dt, opt.volume == "two_sided", opt.under,
@@ -97,14 +99,8 @@ def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
     warm = ws.dt_q > 0.0
     if warm:
         projection.from_grid(ws.m, ws.cells, ws.q, dt / ws.dt_q, ws.qc)
-    if opt.pressure_solver == "mgpcg" or (opt.pressure_solver == "auto" and ws.m >= MULTIGRID_CELLS):
-        H = ws.hierarchy
-        ws.pcg_iterations, ws.pcg_residual = multigrid.mgpcg(
-            ws.flags, ws.m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz, ws.s, ws.tmp, H.shape, H.off,
-            H.flags, H.diag, H.inv, H.x, H.b, H.r, tol, max_iter, warm)
-    else:
-        ws.pcg_iterations, ws.pcg_residual = projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r,
-                                                            ws.zz, ws.s, ws.tmp, tol, max_iter, warm)
+    ws.flags_solve = ws.flags
+    ws.pcg_iterations, ws.pcg_residual = _solve(ws, opt, tol, max_iter, warm)
     ws.dt_q = dt
     projection.to_grid(ws.m, ws.cells, ws.qc, ws.q)
     projection.subtract_gradient(ws.flags, ws.phi_q, ws.q, ws.u, ws.v)
@@ -137,7 +133,11 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, o
         transfer.g2p(ws.X, ws.V, ws.C, ws.Vg, ws.u, ws.v, ws.u_old, ws.v_old, mode, opt.flip_ratio)
     with timers.section("advection"):
         n = advection.advect(ws.X, ws.V, ws.Vg_prev, ws.Vg, dt, ws.solid)
-    if opt.volume != "off":
+    if opt.volume == "idp":
+        with timers.section("volume"):
+            idp(ws, opt, tol, max_iter)
+            n += advection.keep_out(ws.X, ws.V, ws.solid)
+    elif opt.volume != "off":
         with timers.section("volume"):
             for _ in range(opt.shift_passes):
                 transfer.splat_weights(ws.X, ws.phi, ws.pphi, numba.get_num_threads())
@@ -146,6 +146,35 @@ def substep(ws: Workspace, dt: float, g: np.ndarray, nu: float, no_slip: bool, o
                 volume.shift_positions(ws.X, ws.e, opt.shift)
             n += advection.keep_out(ws.X, ws.V, ws.solid)
     return n
+
+
+def _solve(ws, opt, tol, max_iter, warm):
+    """The pressure solve of `ws`'s assembled system into ws.qc (MIC(0) or multigrid, `project`'s choice)."""
+    if opt.pressure_solver == "mgpcg" or (opt.pressure_solver == "auto" and ws.m >= MULTIGRID_CELLS):
+        H = ws.hierarchy
+        return multigrid.mgpcg(ws.flags_solve, ws.m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz, ws.s, ws.tmp,
+                               H.shape, H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r, tol, max_iter, warm)
+    return projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz, ws.s, ws.tmp, tol, max_iter,
+                          warm)
+
+
+def idp(ws: Workspace, opt, tol: float, max_iter: int) -> None:
+    """`volume = "idp"`: the density solve on the new positions, positions only (`volume`)."""
+    transfer.splat_weights(ws.X, ws.phi, ws.pphi, numba.get_num_threads())
+    np.add(ws.phi, ws.phi_solid, out=ws.phi_all)
+    ws.flags_idp[...] = ws.base_flags
+    mac.classify(ws.phi, ws.flags_idp, mac.FLUID_FRACTION)
+    volume.over_density(ws.phi_all, ws.flags_idp, True, opt.under, ws.e)
+    volume.idp_rhs(ws.e, ws.flags_idp, ws.target)
+    ws.u_tmp.fill(0.0)
+    ws.v_tmp.fill(0.0)
+    ws.m = projection.assemble(ws.flags_idp, ws.phi_all, ws.u_tmp, ws.v_tmp, ws.target, ws.index, ws.cells, ws.nbr,
+                               ws.diag, ws.b)
+    ws.flags_solve = ws.flags_idp
+    it, _ = _solve(ws, opt, tol, max_iter, False)
+    projection.to_grid(ws.m, ws.cells, ws.qc, ws.lam)
+    projection.subtract_gradient(ws.flags_idp, ws.phi_all, ws.lam, ws.u_tmp, ws.v_tmp)
+    volume.displace(ws.X, ws.u_tmp, ws.v_tmp, 2 * volume.MAX_SHIFT)
 
 
 def anti_clump(ws: Workspace, timers: Timers = OFF) -> tuple[int, int]:

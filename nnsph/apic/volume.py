@@ -16,6 +16,13 @@ solids, `nnsph.apic.mac.solid_fraction`; 1 in a rest lattice):
    cells, max(e, 0) elsewhere, e of a solid cell = mean of its non-solid neighbours, so walls
    neither attract nor repel): x_p -= beta grad e(x_p), limited to MAX_SHIFT cells, in
    `passes` passes with phi recomputed in between (positions only: velocities stay).
+
+`volume = "idp"` instead (Kugelstadt et al. 2019, the position part): no divergence target and
+no shift passes, but a second Poisson solve per sub-step on the particles' new positions,
+A lambda = clip(e, -CLIP, CLIP) with the projection's operator (`projection.assemble` with zero
+velocities, the same free-surface and wall conditions), and the positions move by
+d = -grad lambda (so div d = e: over-full cells spread), bilinearly interpolated, at most
+2 MAX_SHIFT cells.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ from numba import njit, prange
 
 from nnsph.apic import FASTMATH
 from nnsph.apic.mac import FLUID, SOLID
-from nnsph.apic.transfer import pick, weights
+from nnsph.apic.transfer import linear, pick, weights
 
 INTERIOR, CLIP, MAX_SHIFT = 0.6, 0.5, 0.25
 
@@ -124,3 +131,26 @@ def _dpick(k, f):
     if k == 1:
         return -2.0 * (f - 1.0)
     return f - 0.5
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def idp_rhs(e, flags, out):
+    """The IDP solve's right-hand side: the over-density, clipped to +-CLIP, on fluid cells."""
+    nx, ny = flags.shape
+    for i in prange(nx):
+        for j in range(ny):
+            out[i, j] = min(max(e[i, j], -CLIP), CLIP) if flags[i, j] == FLUID else 0.0
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def displace(X, du, dv, limit):
+    """x_p += the bilinearly interpolated face displacement (du, dv), at most `limit` cells."""
+    for p in prange(X.shape[0]):
+        sx = linear(du, X[p, 0], X[p, 1], 0.0, 0.5)
+        sy = linear(dv, X[p, 0], X[p, 1], 0.5, 0.0)
+        m = math.sqrt(sx * sx + sy * sy)
+        if m > limit:
+            sx *= limit / m
+            sy *= limit / m
+        X[p, 0] += sx
+        X[p, 1] += sy
