@@ -22,7 +22,6 @@ import nnsph
 from nnsph.eval.compare import host_cpu
 from nnsph.eval.runs import evaluate
 from nnsph.io.atomic import write_json
-from nnsph.pressure.factory import pressure_model
 from nnsph.scene.config import load_scene
 
 TARGET_RATIO = 4.0
@@ -42,7 +41,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for label, k in (("pair", 1), ("ensemble", a.members)):
             t0 = time.perf_counter()
-            r = evaluate(scene, pressure_model(scene, a.model), Path(tmp) / label, frames=a.frames, progress=False,
+            r = evaluate(scene, a.model, Path(tmp) / label, frames=a.frames, progress=False,
                          video=False, ensemble=k, workers=a.workers)
             seconds = time.perf_counter() - t0
             sim = sum(m[s]["seconds"] for m in r["run"]["members"] for s in ("reference", "model_run"))

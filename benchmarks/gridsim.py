@@ -15,9 +15,8 @@ import argparse
 from pathlib import Path
 
 from nnsph.eval.compare import host_cpu
-from nnsph.gridsim.bench import frame_bench
+from nnsph.eval.bench import frame_bench
 from nnsph.io.atomic import write_json
-from nnsph.pressure.factory import pressure_model
 from nnsph.scene.config import load_scene
 
 TARGET = 10.0
@@ -34,7 +33,7 @@ def main() -> None:
     a = ap.parse_args()
     rows = []
     for scene, frames in ((load_scene("dam_break"), a.frames), (load_scene(SCENE_20K), a.frames_20k)):
-        r = frame_bench(scene, pressure_model(scene, a.model), frames, a.threads)
+        r = frame_bench(scene, a.model, frames, a.threads)
         rows.append(r)
         print(f"{r['scene']}: {r['n_fluid']} particles, {r['model']['frames']} frames: WCSPH "
               f"{r['wcsph']['ms_per_frame']:.2f} ms/frame, gridsim {r['model']['ms_per_frame']:.2f} ms/frame, "

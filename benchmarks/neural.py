@@ -24,7 +24,7 @@ from rich.console import Console
 
 from nnsph.cli.neural import print_bench
 from nnsph.eval.bench import bench, write_bench_json
-from nnsph.pressure.factory import bundled_model_path
+from nnsph.models.modelfile import bundled_model_path
 from nnsph.scene.config import load_scene, scene_from_dict
 
 
@@ -71,7 +71,7 @@ def main() -> None:
     a = ap.parse_args()
     console = Console(width=110)
     with tempfile.TemporaryDirectory() as tmp:
-        model = a.model or (bundled_model_path() if bundled_model_path().is_file() else None)
+        model = a.model or (bundled_model_path("thesis") if bundled_model_path("thesis").is_file() else None)
         if model is None:
             console.print("no --model and no bundled model: training a quick one on the dam break ...")
             model = quick_model(Path(tmp))

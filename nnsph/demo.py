@@ -39,7 +39,8 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     from nnsph.eval.bars import AT_LEAST, BAR_NAMES, fmt_value
     from nnsph.eval.compare import REFERENCE, compare, run_dir
     from nnsph.io.trajectory import read_trajectory
-    from nnsph.pressure.factory import GRIDSIM, THESIS, bundled_model_path
+    from nnsph.factory import GRIDSIM, THESIS
+    from nnsph.models.modelfile import bundled_model_path
     from nnsph.render import render_videos
 
     console = console or Console()
@@ -82,10 +83,10 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
 
 def _speed(scene, out: Path) -> dict:
     """speed.json: WCSPH and the bundled grid simulator over the whole run, one thread each."""
-    from nnsph.gridsim.bench import frame_bench
-    from nnsph.pressure.factory import GRIDSIM, pressure_model
+    from nnsph.eval.bench import frame_bench
+    from nnsph.factory import GRIDSIM
 
-    speed = frame_bench(scene, pressure_model(scene, GRIDSIM), threads=1)
+    speed = frame_bench(scene, GRIDSIM, threads=1)
     write_json(out / "speed.json", speed)
     return speed
 

@@ -1,6 +1,6 @@
 """Run a scene to a trajectory: the frame loop, progress reporting and output files.
 
-Orchestration only; the physics lives in nnsph.sph and the injected pressure model. A run
+Orchestration only; the physics lives in the solvers (`nnsph.solver` gives their contract). A run
 given an output folder appends its frames to DIR/trajectory.h5 as they come
 (`nnsph.io.trajectory.TrajectoryWriter`) and, in the main thread, turns SIGINT and SIGTERM
 into a clean stop: the current frame is finished, the file gets status "interrupted", and
@@ -14,7 +14,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -24,8 +24,9 @@ import nnsph
 from nnsph.io.atomic import write_text
 from nnsph.io.trajectory import TRAJECTORY_FILE, FrameRecorder, Trajectory, TrajectoryWriter, write_trajectory
 from nnsph.scene.config import Scene, scene_to_toml
-from nnsph.pressure.base import FrameModel, PressureModel
-from nnsph.simulation import Simulation, SimulationError, make_simulation
+from nnsph.pressure.base import PressureModel
+from nnsph.simulation import ParticleSolver
+from nnsph.solver import Frame, Solver, SolverError
 from nnsph.sph.params import SPHParams
 from nnsph.util.timers import Timers
 
@@ -43,6 +44,7 @@ class RunResult:
     seconds: float
     n_clipped: int           # particle-steps where collision enforcement zeroed a velocity
     path: Path | None = None  # the trajectory file written as the run went, if any
+    solver: Solver | None = field(default=None, repr=False, compare=False)  # the solver that ran (its timers, notes)
 
     @property
     def ok(self) -> bool:
@@ -96,79 +98,135 @@ class _SignalLatch:
 
 
 class _FrameSink:
-    """Copies the sorted simulation state into original particle order, fluid then boundary,
-    into the in-memory recorder and, if given, the incremental trajectory file."""
+    """The recorded frames, fluid then boundary particles, into the in-memory recorder and, if
+    given, the incremental trajectory file; the boundary rows are written once."""
 
-    def __init__(self, sim: Simulation, n_frames: int, writer_factory=None):
-        nf, nb = sim.n_fluid, len(sim.xb)
+    def __init__(self, solver: Solver, n_frames: int, rest_density: float, writer_factory=None):
+        nf, nb = solver.n_fluid, len(solver.boundary)
         self.nf = nf
         self.rec = FrameRecorder(n_frames, nf + nb)
         self.x = np.zeros((nf + nb, 2))
         self.v = np.zeros((nf + nb, 2))
         self.f = np.zeros((nf + nb, 2))
-        self.rho = np.full(nf + nb, sim.params.rho0)
+        self.rho = np.full(nf + nb, rest_density)
         self.p = np.zeros(nf + nb)
-        self.x[nf:] = sim.xb
+        self.x[nf:] = solver.boundary
         self.kinds = np.concatenate([np.zeros(nf, np.int8), np.ones(nb, np.int8)])
         self.writer: TrajectoryWriter | None = writer_factory(self.kinds) if writer_factory else None
 
-    def record(self, sim: Simulation) -> None:
-        ids = sim.ids
-        self.x[ids] = sim.x
-        self.v[ids] = sim.v
-        self.f[ids] = sim.f_p
-        self.rho[ids] = sim.rho
-        self.p[ids] = sim.p
-        self.rec.record(sim.t, self.x, self.v, self.f, self.rho, self.p)
+    def record(self, t: float, fr: Frame) -> None:
+        nf = self.nf
+        self.x[:nf] = fr.x
+        self.v[:nf] = fr.v
+        self.f[:nf] = fr.f
+        self.rho[:nf] = fr.rho
+        self.p[:nf] = fr.p
+        self.rec.record(t, self.x, self.v, self.f, self.rho, self.p)
         if self.writer is not None:
-            self.writer.append(sim.t, self.x, self.v, self.f, self.rho, self.p)
+            self.writer.append(t, self.x, self.v, self.f, self.rho, self.p)
 
 
-def _static_attrs(scene: Scene, sim: Simulation, solver: str) -> dict:
+class FrameChecks:
+    """The frame loop's health checks, the same for every solver (`nnsph.solver`): a non-finite
+    recorded value; a fluid frozen while gravity acts (every velocity exactly zero and no
+    position changed over a whole frame); for a solver that reports a pressure force, a force
+    identically zero after a frame of gravity while the fluid touches a wall (a fluid at a wall
+    under gravity is held by its pressure; at frame 0 a lattice at rest density may have none)."""
+
+    FIELDS = ("position", "velocity", "pressure force", "density", "pressure")
+
+    def __init__(self, scene: Scene, solver: Solver):
+        self.gravity = bool(np.any(np.asarray(scene.g) != 0.0))
+        self.reports_force = solver.reports_force
+        self.x_prev = np.zeros((solver.n_fluid, 2))
+        self.dx = scene.dx
+        solid = np.pad(scene.solid_mask(), 1, constant_values=True)
+        near = solid.copy()  # cells with a solid among their 3 x 3 neighbours, domain edge included
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                near[1:-1, 1:-1] |= solid[1 + di:solid.shape[0] - 1 + di, 1 + dj:solid.shape[1] - 1 + dj]
+        self.near_solid = near[1:-1, 1:-1]
+
+    def __call__(self, k: int, t: float, fr: Frame, step: int) -> None:
+        where = f"at frame {k} (t = {t:.4f} s, step {step})"
+        for name, a in zip(self.FIELDS, (fr.x, fr.v, fr.f, fr.rho, fr.p)):
+            if not np.isfinite(a).all():
+                bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
+                first = int(np.flatnonzero(bad)[0])
+                raise SolverError(f"NaN check failed {where}: non-finite {name} ({a[first]}) at particle {first}, "
+                                  f"{int(bad.sum())} particle(s) in all", step, "nan")
+        if self.gravity and len(fr.x):
+            if k > 0 and not fr.v.any() and np.array_equal(fr.x, self.x_prev):
+                raise SolverError(f"frozen-fluid check failed {where}: every fluid velocity is exactly 0 and no "
+                                  "particle moved over the frame while gravity acts (a broken model or state)",
+                                  step, "frozen")
+            if k > 0 and self.reports_force and not fr.f.any() and self._touches_wall(fr.x):
+                raise SolverError(f"zero-force check failed {where}: the pressure force is exactly 0 on every "
+                                  "fluid particle while gravity acts and the fluid touches a wall (a saturated or "
+                                  "broken pressure model)", step, "zero-force")
+        self.x_prev[:] = fr.x
+
+    def _touches_wall(self, x: np.ndarray) -> bool:
+        nx, ny = self.near_solid.shape
+        i = np.clip((x[:, 0] / self.dx).astype(np.int64), 0, nx - 1)
+        j = np.clip((x[:, 1] / self.dx).astype(np.int64), 0, ny - 1)
+        return bool(self.near_solid[i, j].any())
+
+
+def _static_attrs(scene: Scene, solver: Solver, name: str) -> dict:
+    P = SPHParams.from_scene(scene)
     return {
-        "solver": solver,
+        "solver": name,
+        "source": str(solver.source),
+        "notes": "; ".join(solver.notes),
         "cell_size": scene.dx,
         "domain_cells": list(scene.shape),
         "wall": scene.domain.wall,
         "obstacles": np.array([[*o.min, *o.max] for o in scene.obstacle], dtype=np.float64).reshape(-1, 4),
-        "particle_mass": sim.params.m,
-        "rest_density": sim.params.rho0,
-        "dt": sim.params.dt,
+        "particle_mass": P.m,
+        "rest_density": P.rho0,
+        "dt": solver.dt,
+        **solver.attrs(),
     }
 
 
-def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: int | None = None,
+def as_solver(scene: Scene, solver: Solver | PressureModel | None, initial=None, timers: Timers | None = None,
+              params: SPHParams | None = None) -> Solver:
+    """`solver` itself, or WCSPH's step with the pressure model `solver` (None: WCSPH's own)."""
+    if isinstance(solver, Solver):
+        if initial is not None or params is not None:
+            raise ValueError("initial and params are the solver's own: build the solver with them")
+        return solver
+    return ParticleSolver(scene, solver, initial=initial, timers=timers, params=params)
+
+
+def simulate(scene: Scene, solver: Solver | PressureModel | None = None, frames: int | None = None,
              progress: bool = True, timers: Timers | None = None, solver_name: str | None = None,
-             on_frame: Callable[[int, Simulation], None] | None = None, threads: int | None = None,
+             on_frame: Callable[[int, object], None] | None = None, threads: int | None = None,
              params: SPHParams | None = None, out_dir: str | os.PathLike | None = None,
              initial: tuple[np.ndarray, np.ndarray] | None = None) -> RunResult:
-    """Run `scene` for `frames` frames (default: the scene's), recording frame k at t = k / fps.
+    """Run `scene` for `frames` frames (default: the scene's), recording frame k at t = k / fps:
+    the one frame loop of every solver (`nnsph.solver` gives the contract).
 
-    Each recorded frame holds the state and the pressure force computed from it (the force
-    used for the next step), so (features, force) pairs are consistent. A failed health check
-    (NaN or inf in the state or the forces, CFL, escape) stops the run and the result keeps
-    every frame recorded before it; no frame with a non-finite force is recorded. `threads`:
-    Numba threads for this run (default: 1 below 3000 fluid particles, where thread start-up
-    costs more than it saves, else all). `initial`: fluid (x0, v0) instead of the scene's seeding.
+    solver: a built `Solver`, or a pressure model for WCSPH's step (None: WCSPH). A failed
+    health check (the solver's own, or `FrameChecks`) stops the run and the result keeps every
+    frame recorded before it. `threads`: Numba threads for this run (default: 1 below 3000 fluid
+    particles, where thread start-up costs more than it saves, else all). `initial`: fluid (x0,
+    v0) instead of the scene's seeding, and `params` other SPH parameters, for a pressure-model
+    run (a built solver has its own). `on_frame(k, state)`: called after frame k is recorded
+    with the solver's `state` (a particle run's `nnsph.simulation.Simulation`).
 
     out_dir: write DIR/scene.toml, then append the frames to DIR/trajectory.h5 as they come,
     status "running" until the end, then the final status. In the main thread, SIGINT or SIGTERM
     then finish the current frame, close the file with status "interrupted" and raise
     `RunInterrupted`.
-
-    A `FrameModel` (a learned simulator of whole frames) runs the scene itself (`run_frames`);
-    `on_frame` and `params` do not apply to it.
     """
-    if isinstance(pressure_model, FrameModel):
-        return pressure_model.run_frames(scene, frames=frames, progress=progress, timers=timers,
-                                         solver_name=solver_name, out_dir=out_dir, initial=initial, threads=threads)
-    sim = make_simulation(scene, pressure_model, *(initial or (None, None)), timers=timers, params=params)
-    set_threads(threads, sim.n_fluid)
+    solver = as_solver(scene, solver, initial, timers, params)
+    set_threads(threads, solver.n_fluid)
     n_frames = frames or scene.time.frames
-    frame_dt = 1.0 / scene.time.fps
-    dt = sim.params.dt
-    total_steps = int(np.ceil((n_frames - 1) * frame_dt / dt - 1e-9)) + 1
-    attrs = _static_attrs(scene, sim, solver_name or sim.pressure_model.name)
+    fps = scene.time.fps
+    name = solver_name or solver.name
+    attrs = _static_attrs(scene, solver, name)
     scene_text = scene_to_toml(scene)
     factory = None
     if out_dir is not None:
@@ -179,42 +237,40 @@ def simulate(scene: Scene, pressure_model: PressureModel | None = None, frames: 
         def factory(kinds):
             return TrajectoryWriter(out / TRAJECTORY_FILE, kinds, scene_text, nnsph.__version__, attrs,
                                     flush_every=FLUSH_EVERY)
-    sink = _FrameSink(sim, n_frames, factory)
+    sink = _FrameSink(solver, n_frames, attrs["rest_density"], factory)
+    checks = FrameChecks(scene, solver)
     status = OK
     t0 = time.perf_counter()
-    bar = _progress(progress, f"{scene.name} [{sim.pressure_model.name}]", total_steps)
-    k = 0
+    bar = _progress(progress, f"{scene.name} [{name}]", n_frames)
     try:
         with _SignalLatch(sink.writer is not None) as latch, bar:
-            while True:
-                sim.prepare()
-                if sim.t >= k * frame_dt - 0.5 * dt:
-                    sim.check_forces()  # a recorded frame never shows a non-finite force
-                    sink.record(sim)
-                    if on_frame is not None:
-                        on_frame(k, sim)
-                    k += 1
-                    if k == n_frames:
-                        break
-                    if latch.signum is not None:
-                        status = INTERRUPTED
-                        break
-                sim.integrate()
-                sim.check()
-                bar.advance(sim.step_count)
-    except SimulationError as err:
+            for k in range(n_frames):
+                t = k / fps
+                if k > 0:
+                    solver.advance(t)
+                fr = solver.frame()
+                checks(k, t, fr, solver.counters()["steps"])
+                sink.record(t, fr)
+                if on_frame is not None:
+                    on_frame(k, solver.state)
+                bar.advance(k + 1)
+                if latch.signum is not None and k + 1 < n_frames:
+                    status = INTERRUPTED
+                    break
+    except SolverError as err:
         status = str(err)
     except BaseException as exc:
         if sink.writer is not None:
             with contextlib.suppress(Exception):  # the first error is the one to report
                 sink.writer.close(INTERRUPTED if isinstance(exc, KeyboardInterrupt) else
-                                  f"failed: {type(exc).__name__}: {exc}", {"steps": sim.step_count})
+                                  f"failed: {type(exc).__name__}: {exc}", solver.counters())
         raise
     seconds = time.perf_counter() - t0
-    final = {"status": status, "steps": sim.step_count, "n_clipped": sim.n_clipped}
+    counts = solver.counters()
+    final = {"status": status, "steps": counts["steps"], "n_clipped": counts["n_clipped"]}
     path = sink.writer.close(status, final) if sink.writer is not None else None
     traj = sink.rec.to_trajectory(sink.kinds, scene_text, nnsph.__version__, {**attrs, **final})
-    result = RunResult(traj, status, sim.step_count, seconds, sim.n_clipped, path)
+    result = RunResult(traj, status, counts["steps"], seconds, counts["n_clipped"], path, solver)
     if status == INTERRUPTED:
         raise RunInterrupted(result, latch.signum)
     return result
@@ -248,25 +304,25 @@ class _NoBar:
     def __exit__(self, *exc):
         return False
 
-    def advance(self, step: int) -> None:
+    def advance(self, done: int) -> None:
         pass
 
 
 class _Bar:
-    """Rich progress bar over time steps, refreshed at most every 50 steps."""
+    """Rich progress bar over frames (rate and time remaining), refreshed at most 10 times a second."""
 
     def __init__(self, label: str, total: int):
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
         self.progress = Progress(TextColumn("{task.description}"), BarColumn(),
-                                 TextColumn("{task.completed}/{task.total} steps"),
-                                 TextColumn("{task.fields[rate]:>8.0f} steps/s"), TimeRemainingColumn(),
+                                 TextColumn("{task.completed}/{task.total} frames"),
+                                 TextColumn("{task.fields[rate]:>7.1f} frames/s"), TimeRemainingColumn(),
                                  transient=False)
         self.task = self.progress.add_task(label, total=total, rate=0.0)
         self.total = total
 
     def __enter__(self):
-        self.t0 = time.perf_counter()
+        self.t0 = self.last = time.perf_counter()
         self.progress.__enter__()
         return self
 
@@ -274,10 +330,11 @@ class _Bar:
         self.progress.__exit__(*exc)
         return False
 
-    def advance(self, step: int) -> None:
-        if step % 50 == 0:
-            rate = step / max(time.perf_counter() - self.t0, 1e-9)
-            self.progress.update(self.task, completed=min(step, self.total), rate=rate)
+    def advance(self, done: int) -> None:
+        now = time.perf_counter()
+        if done == self.total or now - self.last > 0.1:
+            self.last = now
+            self.progress.update(self.task, completed=min(done, self.total), rate=done / max(now - self.t0, 1e-9))
 
 
 def _progress(enabled: bool, label: str, total: int):

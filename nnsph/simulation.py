@@ -24,6 +24,7 @@ from nnsph.pressure.base import Forces, PressureModel
 from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.scene.config import Scene
 from nnsph.scene.seeding import initial_fluid
+from nnsph.solver import Frame, Solver, SolverError
 from nnsph.sph.boundary import boundary_particles
 from nnsph.sph.forces import viscosity
 from nnsph.sph.integrator import advance, health, non_finite_forces
@@ -32,12 +33,7 @@ from nnsph.sph.params import SPHParams
 from nnsph.util.timers import Timers
 
 
-class SimulationError(RuntimeError):
-    """A run stopped by a failed health check; `.step` and `.check` say where and which."""
-
-    def __init__(self, message: str, step: int, check: str):
-        super().__init__(message)
-        self.step, self.check = step, check
+SimulationError = SolverError  # a failed health check of the time step (`nnsph.solver.SolverError`)
 
 
 @dataclass
@@ -212,3 +208,66 @@ def make_simulation(scene: Scene, pressure_model: PressureModel | None = None,
         grid_viscosity=grid_visc,
         _x2=np.empty((n, 2)), _v2=np.empty((n, 2)), _ids2=np.empty(n, np.int64), _clipped=np.zeros(n, np.int8),
     )
+
+
+class ParticleSolver(Solver):
+    """WCSPH's time step with a pressure model (WCSPH's own by default) as a `nnsph.solver.Solver`.
+
+    The state at a frame is the state after `Simulation.prepare`: neighbours and forces of the
+    current positions, so a recorded frame shows the pressure force the next step uses.
+    ``advance(t)`` steps (integrate, check, prepare) until the time is within dt / 2 of t;
+    ``frame()`` checks the forces and copies the sorted state into the original particle order.
+    """
+
+    reports_force = True
+
+    def __init__(self, scene: Scene, pressure_model: PressureModel | None = None,
+                 initial: tuple[np.ndarray, np.ndarray] | None = None, timers: Timers | None = None,
+                 params: SPHParams | None = None):
+        self.sim = make_simulation(scene, pressure_model, *(initial or (None, None)), timers=timers, params=params)
+        model = self.sim.pressure_model
+        super().__init__(source=model.source, notes=model.notes, timers=self.sim.timers)
+        self.name = model.name
+        self.pressure_model = model
+        n = self.n_fluid = self.sim.n_fluid
+        self.boundary = self.sim.xb
+        self.dt = self.sim.params.dt
+        self._x, self._v, self._f = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
+        self._rho, self._p = np.zeros(n), np.zeros(n)
+        self.sim.prepare()
+
+    @property
+    def time(self) -> float:
+        return self.sim.t
+
+    @property
+    def state(self) -> Simulation:
+        return self.sim
+
+    def advance(self, t: float) -> None:
+        sim = self.sim
+        while sim.t < t - 0.5 * sim.params.dt:
+            sim.integrate()
+            sim.check()
+            sim.prepare()
+
+    def frame(self) -> Frame:
+        sim = self.sim
+        sim.check_forces()  # a recorded frame never shows a non-finite force
+        ids = sim.ids
+        self._x[ids] = sim.x
+        self._v[ids] = sim.v
+        self._f[ids] = sim.f_p
+        self._rho[ids] = sim.rho
+        self._p[ids] = sim.p
+        return Frame(self._x, self._v, self._f, self._rho, self._p)
+
+    def counters(self) -> dict:
+        return {"steps": self.sim.step_count, "n_clipped": self.sim.n_clipped}
+
+    def attrs(self) -> dict:
+        return {"particle_mass": self.sim.params.m, "rest_density": self.sim.params.rho0}
+
+    @property
+    def cells_per_call(self) -> float | None:
+        return self.pressure_model.cells_per_call

@@ -95,3 +95,14 @@ class Solver:
     @property
     def cells_per_call(self) -> float | None:
         return None
+
+    @property
+    def state(self):
+        """The solver's own state object, handed to a frame loop's ``on_frame`` callback (the
+        `nnsph.simulation.Simulation` of a particle solver; the solver itself by default)."""
+        return self
+
+    def attrs(self) -> dict:
+        """Trajectory attributes the solver sets itself (e.g. its particle mass and rest
+        density where they are not the scene's defaults); empty by default."""
+        return {}

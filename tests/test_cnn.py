@@ -13,7 +13,7 @@ from nnsph.grid.features import rotate_grid, rotate_vectors
 from nnsph.models.unet import UNet, active_mask
 from nnsph.train.unet import CNNConfig, cnn_cost, divergence, train as train_cnn
 from nnsph.models.modelfile import ModelSpecError, load_model
-from nnsph.pressure.unet import CNNPressure
+from nnsph.pressure.unet import UNetPressure
 from nnsph.pressure.factory import pressure_model
 from nnsph.run import simulate
 from nnsph.scene.config import scene_from_dict, scene_to_toml
@@ -132,7 +132,7 @@ def test_cnn_model_file_and_simulation(cnn_model):
     assert model.meta["architecture"]["type"] == "unet" and model.meta["feature_spec"]["feature_order"] == list(CHANNELS)
     sc = scene_from_dict(SCENE)
     pm = pressure_model(sc, cnn_model)
-    assert isinstance(pm, CNNPressure)
+    assert isinstance(pm, UNetPressure)
     res = simulate(sc, pm, frames=4, progress=False)
     assert res.ok and np.isfinite(res.trajectory.positions).all()
     assert pm.calls > 0 and pm.n_active > 0

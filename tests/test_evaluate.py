@@ -94,21 +94,22 @@ class ZeroForce(PressureModel):
         out.f.fill(0.0)
 
 
-def test_a_zero_force_model_fails_the_oracle_bar_and_the_quality_bars(tmp_path):
+def test_a_zero_force_model_fails_its_run_and_every_bar(tmp_path):
+    """A pressure model whose force is identically zero (a saturated network) while gravity
+    presses the fluid on the floor: the zero-force health check stops the run after frame 0,
+    and a failed run is never rated."""
     sc = tiny_scene()
-    m = evaluate(sc, ZeroForce(), tmp_path / "z3", frames=3, progress=False, video=False)
-    assert m["mse20"] > 1e3 * ORACLE_MSE20_BAR  # measured 1.1e-5
     m = evaluate(sc, ZeroForce(), tmp_path / "z21", frames=21, progress=False, video=False)
-    assert m["model"]["status"] == "ok"  # it runs; the bars catch it
-    failed = {name for name, bar in m["bars"].items() if bar["pass"] is False}
-    assert {"volume_error_mean", "clamped_fraction"} <= failed
-    # measured: 0.018 clamps per particle-step (WCSPH 0), compression 0.056 (WCSPH 6.1e-4)
-    assert m["model"]["clamped_fraction"] > 0.01 and m["reference"]["clamped_fraction"] == 0.0
-    assert m["model"]["volume_error_mean"] > 50 * m["reference"]["volume_error_mean"]
+    assert m["reference"]["status"] == "ok"
+    assert m["model"]["status"].startswith("zero-force check failed at frame 1")
+    assert m["model"]["n_frames"] == 1 and m["mse20"] is None
+    assert m["bars"]["status"]["pass"] is False
 
 
-def test_a_nan_weight_model_fails_evaluate(model_dir, scene_file, tmp_path):
-    """NaN weights give NaN forces: the run is failed, never rated, and evaluate exits 1."""
+def test_a_nan_force_model_fails_evaluate(model_dir, scene_file, tmp_path, monkeypatch):
+    """A model whose weights are finite but whose force is NaN (here: a forward pass that
+    returns NaN): the run fails, is never rated, and evaluate exits 1. (NaN weights are refused
+    at load, exit 2: test_modelfile.)"""
     import torch
 
     nan_dir = tmp_path / "nan_model"
@@ -117,9 +118,21 @@ def test_a_nan_weight_model_fails_evaluate(model_dir, scene_file, tmp_path):
     first = next(iter(payload["state_dict"]))
     payload["state_dict"][first][0, 0] = float("nan")
     torch.save(payload, nan_dir / "model.pt")
-    out = tmp_path / "eval"
-    r = runner.invoke(app, ["evaluate", str(scene_file), "--model", str(nan_dir), "--out", str(out),
+    r = runner.invoke(app, ["evaluate", str(scene_file), "--model", str(nan_dir), "--out", str(tmp_path / "e2"),
                             "--frames", "5", "--quiet", "--no-video"])
+    assert r.exit_code == 2 and "weight tensor" in r.output and "non-finite" in r.output
+    from nnsph.pressure.mlp import NeuralPressure
+
+    real = NeuralPressure.__call__
+
+    def nan_force(self, x, v, P, out, *rest):
+        real(self, x, v, P, out, *rest)
+        out.f[:] = np.nan
+
+    monkeypatch.setattr(NeuralPressure, "__call__", nan_force)
+    out = tmp_path / "eval"
+    r = runner.invoke(app, ["evaluate", str(scene_file), "--model", str(model_dir), "--out", str(out),
+                            "--frames", "5", "--quiet", "--no-video", "--workers", "0"])
     assert r.exit_code == 1, r.output
     assert "failed run, not rated" in r.output
     m = json.loads((out / "metrics.json").read_text())

@@ -16,12 +16,11 @@ from nnsph.gridsim.spec import GridSimSpec
 from nnsph.gridsim.step import LearnedStep
 from nnsph.grid.bspline import make_scratch
 from nnsph.models.gridnet import GridNet
-from nnsph.models.modelfile import ModelSpecError
-from nnsph.pressure.factory import pressure_model
+from nnsph.factory import build_solver
+from nnsph.models.modelfile import ModelFileError, ModelSpecError, save_model
 from nnsph.run import simulate
 from nnsph.scene.config import load_scene, scene_from_dict
 from nnsph.scene.seeding import initial_fluid
-from nnsph.train.gridsim import save_gridsim_model
 
 SPEC = GridSimSpec()
 
@@ -36,7 +35,7 @@ def _net(seed: int = 0, scale: float = 1.0, zero: bool = False) -> GridNet:
 
 
 def _model_dir(tmp_path, net: GridNet, spec: GridSimSpec = SPEC):
-    save_gridsim_model(tmp_path / "m", net, {"feature_spec": spec.to_json()})
+    save_model(tmp_path / "m", net, {"feature_spec": spec.to_json()})
     return tmp_path / "m"
 
 
@@ -72,8 +71,7 @@ def test_window_reaching_beyond_the_domain_is_solid():
 
 def test_zero_network_fluid_falls_ballistically(tmp_path):
     scene = _box([{"min": [20.0, 34.0], "max": [40.0, 44.0]}])
-    model = pressure_model(scene, _model_dir(tmp_path, _net(zero=True)))
-    model.spec = model.spec.with_runtime(corrector_iterations=0)
+    model = build_solver(scene, f"{_model_dir(tmp_path, _net(zero=True))}:corrector_iterations=0")
     x0, _ = initial_fluid(scene)
     res = simulate(scene, model, frames=31, progress=False)       # 1 s: a 4.9-cell fall, 33 cells above the floor
     assert res.ok and res.n_clipped == 0
@@ -88,7 +86,7 @@ def test_no_particle_ends_inside_a_solid(tmp_path):
     scene = load_scene("dam_break")
     # an untrained network (scale 1: larger weights blow up, which the blow-up check stops) pushes
     # particles into the walls: the projection must act, and leave none inside
-    model = pressure_model(scene, _model_dir(tmp_path, _net(seed=3, scale=1.0)))
+    model = build_solver(scene, _model_dir(tmp_path, _net(seed=3, scale=1.0)))
     res = simulate(scene, model, frames=40, progress=False)
     assert res.ok and res.n_clipped > 0
     solid = scene.solid_mask()
@@ -190,7 +188,7 @@ def test_torch_training_step_agrees_with_the_runtime_step(output):
 def test_spec_mismatch_is_refused_with_the_keys(tmp_path):
     d = _model_dir(tmp_path, _net())
     with pytest.raises(ModelSpecError, match="cell_size"):
-        pressure_model(load_scene("dam_break", ["domain.cell_size=0.5"]), d)
+        build_solver(load_scene("dam_break", ["domain.cell_size=0.5"]), d)
     r = CliRunner().invoke(app, ["simulate", "dam_break", "--solver", "neural", "--model", str(d),
                                  "--set", "time.fps=25", "--out", str(tmp_path / "run")])
     assert r.exit_code == 2 and "step_seconds" in r.output
@@ -222,32 +220,180 @@ def test_bench_of_a_frame_model_times_whole_runs(tmp_path):
 
     r = bench(load_scene("falling_fluid"), str(_model_dir(tmp_path, _net(zero=True))), steps=4, threads=1)
     assert r["kind"] == "frames" and r["model"]["frames"] == 4 and r["wcsph"]["frames"] == 4
-    assert r["wcsph"]["status"] == "ok" and r["model"]["status"] == "ok" and r["speedup"] > 0
+    assert r["wcsph"]["status"] == "ok" and r["model"]["status"] == "ok"
+    assert r["model"]["steps"] == 3 and r["wcsph"]["steps"] == 100   # 3 frame intervals: 3 learned, 100 WCSPH steps
+    ratio = r["model"]["sim_seconds_per_wall_second"] / r["wcsph"]["sim_seconds_per_wall_second"]
+    assert r["speedup"] == pytest.approx(ratio, rel=1e-12)
 
 
 def test_a_blown_up_run_stops_with_a_diagnostic_and_keeps_its_good_frames(tmp_path, monkeypatch):
     """A learned step that doubles every velocity passes 5x the free-fall speed within a few
     frames: the run stops there, says so, and its stored frames are the good ones."""
-    import nnsph.gridsim.stepper as stepper
+    import nnsph.gridsim.solver as gs
 
-    class Doubling(stepper.LearnedStep):
+    class Doubling(gs.LearnedStep):
         def __call__(self, x, V, V_prev, timers):
             V *= 2.0
             return 0
 
-    monkeypatch.setattr(stepper, "LearnedStep", Doubling)
+    monkeypatch.setattr(gs, "LearnedStep", Doubling)
     scene = _box([{"min": [20.0, 4.0], "max": [40.0, 14.0]}], cells=(64, 64))
-    model = pressure_model(scene, _model_dir(tmp_path, _net(zero=True)))
     v0 = np.full((1, 2), 1.0)
-    limit = stepper.speed_limit(scene, v0)
+    limit = gs.speed_limit(scene, v0)
     assert limit == pytest.approx(5.0 * np.sqrt(2 * 9.81 * 64))   # the free fall dominates 1 cell/s
     x0, _ = initial_fluid(scene)
-    res = model.run_frames(scene, frames=20, initial=(x0, np.full_like(x0, 1.0)), out_dir=tmp_path / "run")
+    model = build_solver(scene, _model_dir(tmp_path, _net(zero=True)), initial=(x0, np.full_like(x0, 1.0)))
+    res = simulate(scene, model, frames=20, progress=False, out_dir=tmp_path / "run")
     # speed sqrt(2) * 2^k cells/s passes 177 cells/s at k = 7 (181): frames 0-6 are kept
-    assert res.status.startswith("blew up at frame 7") and "exceeds 177 cells/s" in res.status
+    assert res.status.startswith("blow-up check failed at learned step 7") and "exceeds 177 cells/s" in res.status
     assert res.trajectory.n_frames == 7 and np.isfinite(res.trajectory.positions).all()
     from nnsph.io.trajectory import read_trajectory
     assert read_trajectory(tmp_path / "run").n_frames == 7
+
+
+def _bundled_with(tmp_path, change) -> str:
+    """A copy of the bundled gridsim model file with `change(payload)` applied."""
+    from nnsph.models.modelfile import bundled_model_path
+
+    payload = torch.load(bundled_model_path("gridsim"), weights_only=True)
+    change(payload)
+    (tmp_path / "bad").mkdir()
+    torch.save(payload, tmp_path / "bad" / "model.pt")
+    return str(tmp_path / "bad")
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_gridsim_weights_are_refused_naming_the_tensor(tmp_path, value):
+    def poison(p):
+        for t in p["state_dict"].values():
+            t.fill_(value)
+
+    d = _bundled_with(tmp_path, poison)
+    with pytest.raises(ModelFileError, match="weight tensor .* non-finite"):
+        build_solver(load_scene("dam_break"), d)
+    r = CliRunner().invoke(app, ["simulate", "dam_break", "--solver", "neural", "--model", d, "--frames", "3",
+                                 "--quiet", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 2 and "non-finite" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "run").exists()  # refused before any file
+
+
+@pytest.mark.parametrize("key", ["cfl", "corrector_walls", "multiple", "gravity"])
+def test_gridsim_file_missing_a_spec_key_is_refused_naming_it(tmp_path, key):
+    def drop(p):
+        p["meta"]["feature_spec"].pop(key)
+
+    d = _bundled_with(tmp_path, drop)
+    with pytest.raises(ModelFileError, match=f"missing key.*{key}"):
+        build_solver(load_scene("dam_break"), d)
+
+
+@pytest.mark.parametrize("change, field", [({"cfl": -1}, "cfl"), ({"cfl": 0}, "cfl"), ({"multiple": 0}, "multiple"),
+                                           ({"step_seconds": 0}, "step_seconds"),
+                                           ({"velocity_scale": 0}, "velocity_scale"),
+                                           ({"corrector_walls": "mirror"}, "corrector_walls"),
+                                           ({"accel_scale": "big"}, "accel_scale"),
+                                           ({"output": "pressure"}, "output"), ({"kernel": "cubic"}, "kernel")])
+def test_a_bad_gridsim_spec_is_refused_at_load(tmp_path, change, field):
+    def edit(p):
+        p["meta"]["feature_spec"].update(change)
+
+    d = _bundled_with(tmp_path, edit)
+    with pytest.raises(ModelFileError, match=field):
+        build_solver(load_scene("dam_break"), d)
+    r = CliRunner().invoke(app, ["evaluate", "dam_break", "--model", d, "--frames", "3", "--quiet",
+                                 "--out", str(tmp_path / "ev")])
+    assert r.exit_code == 2 and "Traceback" not in r.output and not (tmp_path / "ev").exists()
+
+
+def test_a_nan_network_output_stops_the_run(tmp_path, monkeypatch):
+    """The weights are finite, the network's output is not: the step's output check stops the
+    run at the first learned step and keeps frame 0, where a fastmath kernel used to read the
+    NaN as a zero velocity and freeze the fluid with status ok."""
+    net = _net(seed=1)
+    scene = load_scene("dam_break")
+    model = build_solver(scene, _model_dir(tmp_path, net))
+    monkeypatch.setattr(model.step.net, "forward", lambda z: torch.full((1, 8) + z.shape[2:], float("nan")))
+    res = simulate(scene, model, frames=5, progress=False)
+    assert not res.ok and "network output check failed at learned step 1" in res.status
+    assert res.trajectory.n_frames == 1
+
+
+def test_nan_reaches_the_health_check_through_the_kernels():
+    """The kernels a health check reads keep a NaN a NaN (no nnan fastmath): max_speed of a
+    NaN velocity is NaN, interpolating at a NaN position gives NaN, and projecting a NaN
+    position out of solids leaves it NaN (it used to return to the step's start)."""
+    from nnsph.gridsim.particles import interp_velocity, max_speed, project
+
+    g = np.zeros((8, 8, 2))
+    assert max_speed(g) == 0.0
+    g[3, 4, 1] = np.nan
+    assert np.isnan(max_speed(g))
+    out = np.zeros((2, 2))
+    interp_velocity(np.ones((8, 8, 2)), 1.0, np.array([[4.0, 4.0], [np.nan, 2.0]]), out)
+    np.testing.assert_allclose(out[0], 1.0)
+    assert np.isnan(out[1]).all()
+    x = np.array([[np.nan, 3.0]])
+    assert project(x, np.array([[2.5, 2.5]]), np.zeros((8, 8), bool), 1.0, np.zeros(1, np.int64)) == 0
+    assert np.isnan(x[0, 0])
+
+
+def test_the_window_covers_the_steps_displacement():
+    """The window's pad grows with the fastest particle: 2 cells beyond speed T + |g| T^2 / 2."""
+    from nnsph.gridsim.step import window_pad
+
+    assert window_pad(SPEC, 0.0, (0.0, -9.81)) == SPEC.pad
+    assert window_pad(SPEC, 200.0, (0.0, 0.0)) == 9             # 200 / 30 = 6.7 cells -> 7 + 2
+    assert window_pad(SPEC, 200.0, (0.0, -9.81)) == 9           # + 0.005 cells of gravity
+
+
+def test_a_block_at_the_fastest_trained_speed_moves_ballistically(tmp_path):
+    """Zero gravity (run by option), zero network, a block at max_speed_cells = 40 cells/s: it
+    moves 40 cells in 1 s to round-off; 200 cells/s (the fluid would outrun the grid state) is
+    refused before the run, naming the key."""
+    scene = scene_from_dict({"name": "channel", "domain": {"cells": [512, 64]}, "physics": {"gravity": [0.0, 0.0]},
+                             "fluid": [{"min": [10.0, 20.0], "max": [30.0, 40.0]}], "time": {"frames": 31}})
+    x0, _ = initial_fluid(scene)
+    d = _model_dir(tmp_path, _net(zero=True))
+    spec = f"{d}:other_gravity=true,corrector_iterations=0"
+    model = build_solver(scene, spec, initial=(x0, np.tile([40.0, 0.0], (len(x0), 1))))
+    assert any("gravity" in n for n in model.notes)
+    res = simulate(scene, model, frames=31, progress=False)
+    assert res.ok, res.status
+    x = res.trajectory.positions[30][res.trajectory.kinds == 0]
+    np.testing.assert_allclose(x[:, 0], x0[:, 0] + 40.0, atol=1e-9)
+    np.testing.assert_allclose(x[:, 1], x0[:, 1], atol=1e-9)
+    with pytest.raises(ModelSpecError, match="max_speed_cells.*200 cells/s"):
+        build_solver(scene, spec, initial=(x0, np.tile([200.0, 0.0], (len(x0), 1))))
+
+
+def test_gravity_and_initial_speed_are_checked_against_training(tmp_path):
+    d = _model_dir(tmp_path, _net(zero=True))
+    zero_g = load_scene("dam_break", ["physics.gravity=[0.0, 0.0]"])
+    with pytest.raises(ModelSpecError, match="gravity"):
+        build_solver(zero_g, d)
+    assert "gravity" in " ".join(build_solver(zero_g, f"{d}:other_gravity=true").notes)
+    scene = load_scene("dam_break")
+    x0, _ = initial_fluid(scene)
+    with pytest.raises(ModelSpecError, match="max_speed_cells"):
+        build_solver(scene, d, initial=(x0, np.full_like(x0, 100.0)))
+
+
+def test_v1_gridsim_file_migrates_with_notes_and_bundled_runs_with_density_walls(tmp_path):
+    """The bundled model records the wall condition it was trained with ("density"); a format 1
+    file without the key loads through the one migration, which says what it assumed."""
+    from nnsph.models.modelfile import load_model
+
+    scene = load_scene("dam_break")
+    assert build_solver(scene, "gridsim").spec.corrector_walls == "density"
+
+    def v1(p):
+        p["format_version"] = 1
+        for k in ("corrector_walls", "output", "gravity", "max_speed_cells"):
+            p["meta"]["feature_spec"].pop(k)
+
+    loaded = load_model(_bundled_with(tmp_path, v1))
+    assert loaded.meta["feature_spec"]["corrector_walls"] == "density"
+    assert len(loaded.notes) == 4 and all("format 1" in n and "assumed" in n for n in loaded.notes)
 
 
 def test_pressure_output_is_minus_the_gradient_and_curl_free():

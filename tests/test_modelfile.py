@@ -66,7 +66,7 @@ def test_predict_rejects_wrong_width(saved):
 
 def test_file_has_only_plain_data(saved):
     payload = torch.load(saved[1], weights_only=True)
-    assert payload["format"] == "nnsph-model" and payload["format_version"] == 1
+    assert payload["format"] == "nnsph-model" and payload["format_version"] == 2
     json.dumps(payload["meta"])  # plain JSON
 
 

@@ -12,7 +12,8 @@ from hypothesis.extra.numpy import arrays
 
 from nnsph.grid.features import GridWorkspace, active_cells, cell_features_at, flag_grid
 from nnsph.models.mlp_fused import FusedMLP, TorchMLP
-from nnsph.pressure.factory import bundled_model_path, pressure_model
+from nnsph.models.modelfile import bundled_model_path
+from nnsph.pressure.factory import pressure_model
 from nnsph.pressure.mlp import NeuralPressure, active_cells_separable, debias_to_grid
 from nnsph.pressure.oracle import OraclePressure
 from nnsph.models.mlp import MLP, xavier_init_
@@ -326,27 +327,34 @@ def test_model_that_does_not_fit_the_scene_is_refused(model_dir):
 
 def test_no_bundled_model_is_a_clear_error(tmp_path, monkeypatch):
     import nnsph.pressure.factory as neural_pressure
+    from nnsph.factory import build_solver
 
-    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda name="gridsim": tmp_path / "none" / "model.pt")
-    for spec in (None, "thesis", "gridsim"):
-        with pytest.raises(ModelFileError, match="--model"):
+    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda name: tmp_path / "none" / "model.pt")
+    for spec in (None, "thesis"):
+        with pytest.raises(ModelFileError, match="no bundled model"):
             pressure_model(tiny_scene(), spec)
+    for spec in ("thesis", "gridsim"):
+        with pytest.raises(ModelFileError, match="no bundled model"):
+            build_solver(tiny_scene(), spec)
 
 
 def test_bundled_models_load_and_fit_every_bundled_scene():
-    """The default (no --model) is thesis model 3; "gridsim" is the bundled learned grid simulator."""
-    from nnsph.gridsim.stepper import GridSimModel
+    """The default pressure model (--solver neural without --model) is thesis model 3;
+    "gridsim" is the bundled learned grid simulator, a solver of its own."""
+    from nnsph.factory import build_solver
+    from nnsph.gridsim.solver import GridSimSolver
     from nnsph.pressure.mlp import NeuralPressure
     from nnsph.scene.config import bundled_scenes, load_scene
 
     assert bundled_model_path("thesis").is_file() and bundled_model_path("gridsim").is_file()
-    assert bundled_model_path() == bundled_model_path("thesis")
     for name in ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two_columns", "dam_break_wide"):
         assert name in bundled_scenes()
         scene = load_scene(name)
         assert isinstance(pressure_model(scene, None), NeuralPressure)
-        assert isinstance(pressure_model(scene, "gridsim"), GridSimModel)
-        assert isinstance(pressure_model(scene, "thesis"), NeuralPressure)
+        assert isinstance(build_solver(scene, "gridsim"), GridSimSolver)
+        assert isinstance(build_solver(scene, "thesis").pressure_model, NeuralPressure)
+    with pytest.raises(ModelFileError, match="learned grid simulator is a solver"):
+        pressure_model(load_scene("dam_break"), "gridsim")
     with pytest.raises(ValueError, match="bundled: thesis, gridsim"):
         bundled_model_path("model3")
 

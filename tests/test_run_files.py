@@ -128,26 +128,28 @@ def test_non_finite_velocity_is_named():
     assert err.value.check == "nan" and err.value.step == 1
 
 
-def test_nan_weights_model_stops_with_the_field_named(tmp_path):
+def test_nan_weights_model_is_refused_at_load_naming_the_tensor(tmp_path):
     import torch
 
     from nnsph.cli.main import app
-    from nnsph.models.modelfile import load_model, save_model
-    from nnsph.pressure.factory import bundled_model_path
+    from nnsph.models.modelfile import ModelFileError, bundled_model_path, load_model, save_model
     from typer.testing import CliRunner
 
     m = load_model(bundled_model_path("thesis"))  # the per-cell MLP
     with torch.no_grad():
         for p in m.net.parameters():
             p.fill_(float("nan"))
-    save_model(tmp_path / "nan_model", m.net, m.meta)
-    r = CliRunner().invoke(app, ["simulate", "dam_break", "--solver", "neural", "--model", str(tmp_path / "nan_model"),
+    with pytest.raises(ModelFileError, match="weight tensor 'linears.0.weight'"):
+        save_model(tmp_path / "nan_model", m.net, m.meta)   # nothing broken is written
+    assert not (tmp_path / "nan_model").exists()
+    payload = torch.load(bundled_model_path("thesis"), weights_only=True)
+    payload["state_dict"]["linears.2.bias"][1] = float("inf")
+    (tmp_path / "inf_model").mkdir()
+    torch.save(payload, tmp_path / "inf_model" / "model.pt")
+    r = CliRunner().invoke(app, ["simulate", "dam_break", "--solver", str(tmp_path / "inf_model"),
                                  "--frames", "5", "--quiet", "--out", str(tmp_path / "run")])
-    assert r.exit_code == 1, r.output
-    t = read_trajectory(tmp_path / "run")
-    # the network first runs once the fluid compresses (no pseudo pressure before): it stops there
-    assert "non-finite pressure force" in t.attrs["status"] and "at particle" in t.attrs["status"]
-    assert t.n_frames >= 1 and np.isfinite(t.pressure_forces).all()
+    assert r.exit_code == 2 and "'linears.2.bias' holds 1 non-finite" in r.output, r.output
+    assert not (tmp_path / "run").exists()
 
 
 # ---------------------------------------------------------------- real subprocesses

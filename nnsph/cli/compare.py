@@ -59,7 +59,7 @@ def compare_command(
     from nnsph.eval.bars import passes_all
     from nnsph.eval.compare import compare
     from nnsph.eval.ensemble import Nudge, RunMismatch
-    from nnsph.pressure.factory import pressure_model
+    from nnsph.factory import build_solver
     from nnsph.scene.config import SceneError, load_scene
 
     console = Console(soft_wrap=True, width=max(Console().width, 100))
@@ -83,8 +83,8 @@ def compare_command(
     for m, spec in models.items():  # every model must fit every scene before anything runs
         for s, sc in loaded.items():
             try:
-                pressure_model(sc, spec)
-            except ValueError as err:  # ModelFileError, ModelSpecError
+                build_solver(sc, spec)
+            except ValueError as err:  # SolverSpecError, ModelFileError, ModelSpecError
                 _fail(console, f"--model {m}={spec} on scene {s}: {err}")
     args = [a for m, spec in models.items() for a in ("--model", f"{m}={spec}")]
     args += ["--scenes", ",".join(loaded), "--ensemble", str(ensemble), "--out", str(out)]

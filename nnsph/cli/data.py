@@ -25,13 +25,9 @@ def _fail(console: Console, message: str) -> None:
 
 
 def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return ", ".join(f"{k}={_fmt(v)}" for k, v in value.items())
-    return "-" if value is None else str(value)
+    from nnsph.util.fmt import fmt_value
+
+    return fmt_value(value, 6)
 
 
 def _short(text: str, limit: int = 40) -> str:

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from nnsph.cli.common import EXIT_FAILED, App, check_out_dir, check_out_file, fail, run_folder
 
+
 app = App(add_completion=False, no_args_is_help=True,
           help="Neural-network-driven particle fluid simulation (2D WCSPH + learned pressure forces).")
 console = Console(soft_wrap=True)
@@ -37,9 +38,10 @@ def simulate_cmd(
     out: Optional[Path] = typer.Option(None, "--out", help="output folder (default runs/<scene>-<solver>)"),
     frames: Optional[int] = typer.Option(None, "--frames", min=1, help="override the number of frames"),
     set_: list[str] = typer.Option([], "--set", help="override a scene key, e.g. physics.viscosity=0.1"),
-    solver: str = typer.Option("wcsph", "--solver", help="wcsph | neural"),
-    model: Optional[Path] = typer.Option(None, "--model", help="trained model folder or a bundled model, gridsim | thesis "
-                                          "(neural solver; default thesis)"),
+    solver: str = typer.Option("wcsph", "--solver", help="wcsph | thesis | gridsim | grid_eos | oracle | apic | unet, "
+                               "or a trained model folder; NAME:key=value,... sets a solver's options"),
+    model: Optional[str] = typer.Option(None, "--model", help="with --solver neural: a model folder or a bundled "
+                                        "model (default thesis); the same as --solver MODEL"),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="Numba threads (default: auto)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
@@ -48,7 +50,7 @@ def simulate_cmd(
     from rich.markup import escape
 
     from nnsph.run import simulate
-    from nnsph.scene.config import SceneError, load_scene
+    from nnsph.scene.config import SceneError, load_scene, safe_name
 
     if out is not None:
         check_out_dir(out)
@@ -56,30 +58,43 @@ def simulate_cmd(
         sc = load_scene(scene, set_)
     except SceneError as err:
         fail(str(err))
-    pressure_model = _pressure_model(solver, model, sc)
-    out = out or run_folder("runs", f"{sc.name}-{solver}")
-    res = simulate(sc, pressure_model, frames=frames, progress=not quiet, threads=threads, out_dir=out)
+    spec = solver_spec(solver, model)
+    built = build_or_fail(sc, spec)
+    out = out or run_folder("runs", f"{sc.name}-{safe_name(Path(spec).name if Path(spec).exists() else spec)}")
+    res = simulate(sc, built, frames=frames, progress=not quiet, threads=threads, out_dir=out)
     status = "[green]ok[/green]" if res.ok else f"[red]stopped[/red]: {escape(res.status)}"
-    console.print(f"{sc.name}: {res.trajectory.n_frames} frames, {res.steps} steps in {res.seconds:.1f} s "
-                  f"({res.steps_per_s:.0f} steps/s), {int((res.trajectory.kinds == 0).sum())} fluid particles; "
-                  f"{status}\nwrote {res.path}", highlight=False)
+    fps = (res.trajectory.n_frames - 1) / max(res.seconds, 1e-9)
+    console.print(f"{sc.name} \\[{escape(built.name)}]: {res.trajectory.n_frames} frames, {res.steps} steps in "
+                  f"{res.seconds:.1f} s ({fps:.1f} frames/s, {res.steps_per_s:.0f} steps/s), "
+                  f"{int((res.trajectory.kinds == 0).sum())} fluid particles; {status}\nwrote {escape(str(res.path))}",
+                  highlight=False)
+    for note in built.notes:
+        console.print(f"note: {escape(note)}", highlight=False)
     if not res.ok:
         raise typer.Exit(EXIT_FAILED)
 
 
-def _pressure_model(solver: str, model: Optional[Path], scene):
-    if solver == "wcsph":
-        if model is not None:
-            fail("--model only applies to --solver neural")
-        return None
+def solver_spec(solver: str, model: Optional[str]) -> str:
+    """The solver spec of --solver / --model: ``--solver neural --model X`` is ``--solver X``
+    (``--solver neural`` alone: the default pressure model, thesis)."""
     if solver == "neural":
-        from nnsph.pressure.factory import pressure_model
+        from nnsph.pressure.factory import DEFAULT
 
-        try:
-            return pressure_model(scene, model)
-        except ValueError as err:  # ModelFileError, ModelSpecError: readable, no traceback
-            fail(str(err))
-    fail(f"--solver must be wcsph or neural, got {solver!r}")
+        return str(model) if model is not None else DEFAULT
+    if model is not None:
+        fail(f"--model only applies to --solver neural (give the model as --solver {model})")
+    return solver
+
+
+def build_or_fail(scene, spec: str):
+    """`nnsph.factory.build_solver`, or exit 2 with its message (a bad name, option, model file
+    or a model that does not fit the scene)."""
+    from nnsph.factory import build_solver
+
+    try:
+        return build_solver(scene, spec)
+    except ValueError as err:  # SolverSpecError, ModelFileError, ModelSpecError
+        fail(f"--solver {spec}: {err}")
 
 
 @app.command("render")

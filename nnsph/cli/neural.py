@@ -8,13 +8,16 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
-from nnsph.cli.common import EXIT_FAILED, check_out_dir, check_out_file, run_folder
+from nnsph.cli.common import EXIT_FAILED, check_out_dir, check_out_file, fail, run_folder
+from nnsph.util.fmt import fmt_value
 
-MODEL_HELP = ('Trained model folder (or model.pt); presets: "oracle" replays the ground-truth cell forces, '
-              '"grid_eos" is the network-free grid-pressure baseline, "thesis" the bundled thesis model 3, '
-              '"gridsim" the bundled learned grid simulator; default: thesis.')
+MODEL_HELP = ('A solver (as simulate --solver): a trained model folder (or model.pt), or thesis (the bundled '
+              'thesis model 3, the default), gridsim (the bundled learned grid simulator), apic, grid_eos (the '
+              'network-free grid-pressure baseline), oracle (WCSPH\'s forces through the grid), wcsph; '
+              'NAME:key=value,... sets options.')
 
 
 def _load_scene(console: Console, scene: str, overrides: list[str]):
@@ -28,11 +31,7 @@ def _load_scene(console: Console, scene: str, overrides: list[str]):
 
 
 def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
+    return fmt_value(v, 4)
 
 
 RUN_ROWS = ("n_frames", "density_error_mean", "density_error_max", "volume_error_mean", "rest_speed", "late_speed",
@@ -80,7 +79,7 @@ def print_evaluation(console: Console, report: dict) -> None:
                None: "[yellow]no bar failed, some undecided (run --ensemble 2 or more for the noise floor)[/yellow]"}
     console.print(f"{run['solver']}: {verdict[passes_all(report['bars'])]}", highlight=False)
     for note in run["notes"]:
-        console.print(f"[yellow]note:[/yellow] {note}", highlight=False)
+        console.print(f"[yellow]note:[/yellow] {escape(note)}", highlight=False)
 
 
 def evaluate_command(
@@ -103,22 +102,19 @@ def evaluate_command(
     Exits 1 when a run failed (stopped, or a non-finite value in a stored field); such a run
     is never rated.
     """
+    from nnsph.cli.main import build_or_fail
     from nnsph.eval.ensemble import Nudge
     from nnsph.eval.runs import evaluate, failed_runs
-    from nnsph.models.modelfile import ModelFileError, ModelSpecError
-    from nnsph.pressure.factory import pressure_model
+    from nnsph.pressure.factory import DEFAULT
 
     console = Console(soft_wrap=True, width=max(Console().width, 100))
     if out is not None:
         check_out_dir(out)
     sc = _load_scene(console, scene, set_)
     out = out or run_folder("eval", sc.name)
-    try:
-        built = pressure_model(sc, model)
-    except (ModelFileError, ModelSpecError) as err:
-        console.print(f"[red]error:[/red] {err}", highlight=False)
-        raise typer.Exit(2) from None
-    report = evaluate(sc, built, out, frames=frames, threads=threads, progress=not quiet, video=video,
+    spec = model or DEFAULT
+    build_or_fail(sc, spec)  # a bad name, option or model file: exit 2 before any run
+    report = evaluate(sc, spec, out, frames=frames, threads=threads, progress=not quiet, video=video,
                       ensemble=ensemble, nudge=Nudge(seed=seed), workers=workers)
     print_evaluation(console, report)
     run = report["run"]
@@ -126,7 +122,7 @@ def evaluate_command(
                   highlight=False)
     failed = failed_runs(report)
     for line in failed:
-        console.print(f"[red]failed run, not rated:[/red] {line}", highlight=False)
+        console.print(f"[red]failed run, not rated:[/red] {escape(line)}", highlight=False)
     if failed:
         raise typer.Exit(EXIT_FAILED)
 
@@ -206,7 +202,6 @@ def bench_command(
     """Per-operation timings of WCSPH and the neural pressure force (thesis Table 6.1)."""
     from nnsph.eval.bench import bench, write_bench_json
     from nnsph.models.mlp_fused import BACKENDS
-    from nnsph.models.modelfile import ModelFileError, ModelSpecError
 
     console = Console(soft_wrap=True, width=max(Console().width, 110))  # the table needs ~100 columns
     if json_path is not None:
@@ -222,9 +217,8 @@ def bench_command(
         with _bench_progress(console) as progress:
             result = bench(sc, model, steps=None if steps == "all" else int(steps), warmup=warmup, threads=threads,
                            backend=backend, clock=clock, progress=progress)
-    except (ModelFileError, ModelSpecError) as err:
-        console.print(f"[red]error:[/red] {err}", highlight=False)
-        raise typer.Exit(2) from None
+    except ValueError as err:  # SolverSpecError, ModelFileError, ModelSpecError: one error path
+        fail(f"--model {model}: {err}")
     print_bench(console, result)
     if json_path is not None:
         console.print(f"wrote {write_bench_json(json_path, result)}", highlight=False)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 
+from nnsph.util.fmt import fmt_value  # the bars' cells (and callers) use the one formatter
+
 FLOOR_FACTOR = 3.0  # time-mean pair metrics: within 3x WCSPH's noise floor ...
 SHAPE_FACTOR = 3.0  # ... and the settled shape too (2x failed the oracle: docs/quality_bars.md)
 # absolute floors where WCSPH's members barely differ (the resting pool): [mass fraction] or [cells];
@@ -95,12 +97,3 @@ def bar_cell(bar: dict) -> str:
     verdict = {True: "pass", False: "FAIL", None: "?"}[bar["pass"]]
     return f"{verdict} ({fmt_value(bar['value'])} vs {fmt_value(bar['limit'])})"
 
-
-def fmt_value(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, str):
-        return v if len(v) <= 40 else v[:37] + "..."
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)

@@ -19,14 +19,16 @@ import numpy as np
 
 import torch
 
+from nnsph.eval.compare import host_cpu
+from nnsph.factory import WCSPH, build_solver
 from nnsph.io.atomic import write_json
-from nnsph.pressure.base import FrameModel
+from nnsph.pressure.factory import DEFAULT
 from nnsph.pressure.factory import pressure_model as make_pressure_model
 from nnsph.pressure.wcsph import WCSPHPressure
-from nnsph.run import set_threads
+from nnsph.run import set_threads, simulate
 from nnsph.scene.config import Scene
 from nnsph.scene.seeding import initial_fluid
-from nnsph.simulation import SimulationError, make_simulation
+from nnsph.simulation import ParticleSolver, SimulationError, make_simulation
 from nnsph.sph.params import SPHParams
 from nnsph.util.timers import Timers
 
@@ -139,12 +141,12 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
     total = run_steps(scene)
     steps = max(total - warmup, 1) if steps is None else steps
     whole_run = warmup + steps >= total
+    model = DEFAULT if model is None else str(model)
     try:
-        pressure_model = make_pressure_model(scene, model, backend)
-        if isinstance(pressure_model, FrameModel):  # no per-step operations: whole-run speed instead
-            from nnsph.gridsim.bench import frame_bench
-
-            return frame_bench(scene, pressure_model, None if steps is None or whole_run else steps, threads)
+        solver = build_solver(scene, model, backend=backend)
+        if not isinstance(solver, ParticleSolver):  # no per-step operations: whole-run speed instead
+            return frame_bench(scene, model, None if steps is None or whole_run else steps, threads)
+        pressure_model = solver.pressure_model
         runs = _interleaved_runs(scene, {"wcsph": (WCSPHPressure(fuse=False), None),
                                          "neural": (pressure_model, None),
                                          "wcsph_whole": (WCSPHPressure(fuse=False), WHOLE),
@@ -181,6 +183,34 @@ def bench(scene: Scene, model=None, steps: int | None = None, warmup: int = 20, 
         "thesis": {"wcsph": THESIS_WCSPH, "neural": THESIS_NEURAL, "ratio": THESIS_RATIO},
         "status": {k: v[2] for k, v in runs.items()},
     }
+
+
+WARMUP_FRAMES = 3
+
+
+def _whole_run(scene: Scene, spec: str, frames: int, threads: int | None) -> dict:
+    simulate(scene, build_solver(scene, spec), frames=WARMUP_FRAMES, progress=False, threads=threads)
+    res = simulate(scene, build_solver(scene, spec), frames=frames, progress=False, threads=threads)
+    simulated = (res.trajectory.n_frames - 1) / scene.time.fps
+    return {"status": res.status, "frames": res.trajectory.n_frames, "steps": res.steps, "seconds": res.seconds,
+            "simulated_seconds": simulated, "sim_seconds_per_wall_second": simulated / max(res.seconds, 1e-12),
+            "ms_per_frame": 1e3 * res.seconds / max(res.trajectory.n_frames - 1, 1), "n_clipped": res.n_clipped,
+            "solver": res.solver.name, "source": str(res.solver.source)}
+
+
+def frame_bench(scene: Scene, spec: str, frames: int | None = None, threads: int | None = None) -> dict:
+    """Whole-run speed of WCSPH and the solver `spec` (`nnsph.factory`) over `frames` frames
+    (default: the scene's) of `scene`, one after the other in this process, each after a short
+    warm-up run (compilation, caches); start-up (building the solver) is excluded,
+    `nnsph.run.RunResult.seconds` is the frame loop's wall time. "speedup" is the ratio of
+    simulated seconds per wall second, solver / WCSPH."""
+    frames = frames or scene.time.frames
+    wc = _whole_run(scene, WCSPH, frames, threads)
+    md = _whole_run(scene, spec, frames, threads)
+    return {"kind": "frames", "scene": scene.name, "n_fluid": len(initial_fluid(scene)[0]), "grid": list(scene.shape),
+            "threads": threads, "solver": md["solver"], "source": md["source"], "cpu": host_cpu(),
+            "wcsph": wc, "model": md,
+            "speedup": md["sim_seconds_per_wall_second"] / max(wc["sim_seconds_per_wall_second"], 1e-12)}
 
 
 def write_bench_json(path, result: dict) -> Path:

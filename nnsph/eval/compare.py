@@ -35,6 +35,7 @@ from nnsph.io.atomic import write_json, write_text
 from nnsph.io.trajectory import read_trajectory
 from nnsph.pressure.factory import WCSPH
 from nnsph.render import render_strip_rows
+from nnsph.util.fmt import fmt_value
 from nnsph.scene.config import Scene, scene_to_toml
 
 THESIS_SCENES = ("dam_break", "resting_fluid", "falling_fluid")
@@ -68,7 +69,7 @@ def compare(models: dict[str, str], scenes: dict[str, Scene], out: Path, ensembl
     """Run and score every model (name -> factory spec: model folder or preset) on every scene
     (name -> `Scene`) with `ensemble` members each; write OUT's files; return comparison.json's content.
 
-    Every (model, scene) must build (`nnsph.pressure.factory.pressure_model`): the caller checks.
+    Every (model, scene) must build (`nnsph.factory.build_solver`): the caller checks.
     resume: reuse member runs finished under OUT/runs with the same key (a model added to an
     earlier comparison runs only its own members); raises `RunMismatch` before any compute
     when a folder holds a run of another configuration.
@@ -127,12 +128,7 @@ def write_strips(out: Path, scene: str, names: list[str]) -> Path:
                              title=f"{scene}: member 0 of each solver, every {strip_every(rows[0][0].n_frames)} frames")
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
+_fmt = fmt_value
 
 
 def _cell(s: dict, K: int) -> str:

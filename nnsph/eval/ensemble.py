@@ -7,7 +7,7 @@ one-member ensemble is the plain run. A chaotic flow turns the nudge into a diff
 a model is judged by the median over members and against the floor.
 
 Jobs are plain frozen dataclasses holding the scene as TOML text, so they travel to worker
-processes; each member builds its own pressure model through the factory.
+processes; each member builds its own solver through the factory (`nnsph.factory`).
 """
 
 from __future__ import annotations
@@ -25,8 +25,11 @@ from nnsph.eval.metrics import PAIR_METRICS, RUN_METRICS, jsonable, pair_metrics
 from nnsph.io.trajectory import Trajectory, read_trajectory
 from nnsph.pressure.base import PressureModel
 from nnsph.io.atomic import write_json
-from nnsph.pressure.factory import BUNDLED, GRID_EOS, ORACLE, WCSPH, bundled_model_path, pressure_model
+from nnsph.factory import SOLVERS, WCSPH, build_solver, parse_spec
+from nnsph.models.modelfile import BUNDLED, bundled_model_path
 from nnsph.run import RunResult, simulate
+from nnsph.simulation import ParticleSolver
+from nnsph.solver import Solver
 from nnsph.scene.config import Scene, scene_from_dict
 from nnsph.scene.seeding import initial_fluid
 from nnsph.sph.params import SPHParams
@@ -100,16 +103,20 @@ def job_scene(scene_toml: str) -> Scene:
     return scene_from_dict(tomllib.loads(scene_toml), source="<ensemble job>")
 
 
-def simulate_member(scene: Scene, model: PressureModel, member: int, nudge: Nudge, frames: int | None = None,
+def simulate_member(scene: Scene, model: PressureModel | str, member: int, nudge: Nudge, frames: int | None = None,
                     threads: int | None = None, progress: bool = False, solver_name: str | None = None,
                     out_dir: str | None = None) -> RunResult:
-    """Run member `member` of `model` (its nudged initial state); with out_dir, its frames go
-    to DIR/trajectory.h5 as they come (`nnsph.run.simulate`)."""
-    return simulate(scene, model, frames=frames, progress=progress, threads=threads, solver_name=solver_name,
-                    initial=nudge.initial_state(scene, member), out_dir=out_dir)
+    """Run member `member` of `model` (a solver spec, `nnsph.factory`, or a built pressure
+    model for WCSPH's step) from its nudged initial state; with out_dir, its frames go to
+    DIR/trajectory.h5 as they come (`nnsph.run.simulate`)."""
+    initial = nudge.initial_state(scene, member)
+    solver = (ParticleSolver(scene, model, initial=initial) if isinstance(model, PressureModel)
+              else build_solver(scene, model, initial=initial))
+    return simulate(scene, solver, frames=frames, progress=progress, threads=threads, solver_name=solver_name,
+                    out_dir=out_dir)
 
 
-def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int, path: Path) -> dict:
+def run_info(scene: Scene, res: RunResult, model: Solver, member: int, path: Path) -> dict:
     """What a member run reports: its status, timing, single-run scalars and Sinkhorn self terms."""
     P = SPHParams.from_scene(scene)
     scalars, _ = run_metrics(res.trajectory, P.rho0, P.h, P.m, scene.solid_mask(), scene.dx, "+x")
@@ -123,12 +130,15 @@ def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int, pa
 
 
 def model_identity(spec: str) -> str:
-    """A preset's name, or the SHA-256 of the model file a path (or a bundled model's name) names."""
-    if spec in (WCSPH, ORACLE, GRID_EOS):
-        return spec
-    path = bundled_model_path(spec) if spec in BUNDLED else Path(spec)
+    """A solver spec with its model file (a path or a bundled model's name) replaced by the
+    file's SHA-256; a spec without a model file is itself."""
+    name, options = parse_spec(spec)
+    if name in SOLVERS and name not in BUNDLED:
+        return str(spec).strip()
+    path = bundled_model_path(name) if name in BUNDLED else Path(name)
     path = path / "model.pt" if path.is_dir() else path
-    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else f"missing:{path}"
+    digest = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else f"missing:{path}"
+    return digest + "".join(f",{k}={v!r}" for k, v in sorted(options.items()))
 
 
 def job_key(job: RunJob) -> dict:
@@ -162,16 +172,15 @@ def run_member(job: RunJob, model: PressureModel | None = None, threads: int | N
     DIR/run.json (key and info); return its `run_info`. With `job.resume`, a finished run of
     the same key is reused.
 
-    `model`: a built pressure model to use instead of building `job.model` by the factory;
+    `model`: a built pressure model (for WCSPH's step) to use instead of building `job.model`;
     `threads`: Numba threads of the run (None: `nnsph.run.simulate`'s choice).
     """
     if job.resume and (info := finished_run(job)) is not None:
         return info
     scene = job_scene(job.scene_toml)
-    model = model if model is not None else pressure_model(scene, job.model)
-    res = simulate_member(scene, model, job.member, job.nudge, job.frames, threads, progress,
-                          solver_name=WCSPH if job.model == WCSPH else None, out_dir=job.out_dir)
-    info = run_info(scene, res, model, job.member, res.path)
+    res = simulate_member(scene, model if model is not None else job.model, job.member, job.nudge, job.frames,
+                          threads, progress, solver_name=WCSPH if job.model == WCSPH else None, out_dir=job.out_dir)
+    info = run_info(scene, res, res.solver, job.member, res.path)
     write_json(Path(job.out_dir) / RUN_RECORD, {"key": job_key(job), "info": info})
     return info
 

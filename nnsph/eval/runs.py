@@ -29,8 +29,7 @@ from nnsph.eval.single import flow_direction
 from nnsph.io.atomic import save_figure, write_json
 from nnsph.io.trajectory import read_trajectory
 from nnsph.pressure.base import PressureModel
-from nnsph.pressure.factory import WCSPH
-from nnsph.pressure.wcsph import WCSPHPressure
+from nnsph.factory import WCSPH
 from nnsph.render import render_side_by_side, render_strip_pair
 from nnsph.scene.config import Scene, scene_to_toml
 
@@ -81,18 +80,18 @@ def strip_every(n_frames: int) -> int:
     return max(1, math.ceil((n_frames - 1) / (STRIP_PANELS - 1)))
 
 
-def evaluate(scene: Scene, pressure_model: PressureModel, out_dir=Path("eval"), frames: int | None = None,
+def evaluate(scene: Scene, model: str | PressureModel, out_dir=Path("eval"), frames: int | None = None,
              threads: int | None = None, progress: bool = True, video: bool = True, ensemble: int = 1,
              nudge: Nudge = Nudge(), workers: int | None = None, model_spec: str | None = None) -> dict:
-    """Run WCSPH and `pressure_model` (`nnsph.pressure.factory.pressure_model` builds one by
-    name) from the scene's initial state and write into out_dir:
+    """Run WCSPH and `model` (a solver spec, `nnsph.factory`, or a built pressure model for
+    WCSPH's step) from the scene's initial state and write into out_dir:
 
     wcsph/ and neural/ (scene.toml + trajectory.h5) of member 0, members/k/ of the others,
     metrics.json, kinetic_energy.png, front_position.png, density_error.png, strip_pair.png
     and (video) side_by_side.mp4, all of member 0.
 
-    ensemble: members K. With K > 1 every member builds its own model by the factory from
-    `model_spec` (default: `pressure_model.source`) and the 2K runs, then the pair scores,
+    ensemble: members K. With K > 1 every member builds its own solver by the factory from
+    `model_spec` (default: the spec `model`, or a built model's source) and the 2K runs, then the pair scores,
     go to `workers` processes (default one per core; 0: here, in turn), one Numba thread
     each. Returns the metrics report (as written): member 0's metrics at the top level (the
     plain pair of runs), "ensemble", "bars" and "run" (solver names, statuses, steps/s, fluid
@@ -104,13 +103,13 @@ def evaluate(scene: Scene, pressure_model: PressureModel, out_dir=Path("eval"), 
     K = int(ensemble)
     if K < 1:
         raise ValueError(f"ensemble must be at least 1, got {ensemble}")
-    spec = str(model_spec if model_spec is not None else pressure_model.source)
+    built = model if isinstance(model, PressureModel) else None
+    spec = str(model_spec if model_spec is not None else (built.source if built is not None else model))
     jobs = [RunJob(toml, name, k, str(d), nudge, frames)
             for k in range(K) for name, d in zip((WCSPH, spec), member_dirs(out, k))]
     with Workers(0 if K == 1 else workers) as pool:
         if K == 1:  # the plain pair: here, with the given model instance
-            infos = [run_member(jobs[0], WCSPHPressure(), threads, progress),
-                     run_member(jobs[1], pressure_model, threads, progress)]
+            infos = [run_member(jobs[0], None, threads, progress), run_member(jobs[1], built, threads, progress)]
         else:
             done = dict(pool.map(run_member, jobs, "ensemble runs", progress))
             infos = [done[j] for j in jobs]
@@ -130,9 +129,11 @@ def evaluate(scene: Scene, pressure_model: PressureModel, out_dir=Path("eval"), 
     files = [Path(member_dirs(out, 0)[0]) / "trajectory.h5", Path(member_dirs(out, 0)[1]) / "trajectory.h5"]
     files += plot_series(report, out, labels=("WCSPH", label))
     model0 = read_trajectory(member_dirs(out, 0)[1])
-    files.append(render_strip_pair(ref0, model0, out / "strip_pair.png", every=strip_every(ref0.n_frames),
-                                   max_panels=STRIP_PANELS, labels=("WCSPH", label)))
-    if video:
+    drawable = ref0.n_frames > 0 and model0.n_frames > 0  # a run stopped at frame 0 has nothing to draw
+    if drawable:
+        files.append(render_strip_pair(ref0, model0, out / "strip_pair.png", every=strip_every(ref0.n_frames),
+                                       max_panels=STRIP_PANELS, labels=("WCSPH", label)))
+    if video and drawable:
         files.append(render_side_by_side(ref0, model0, out / "side_by_side.mp4", labels=("WCSPH", label),
                                          fps=scene.time.fps, progress=progress))
     files.append(out / "metrics.json")

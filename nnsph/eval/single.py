@@ -30,7 +30,7 @@ def first_nonfinite(traj: Trajectory) -> tuple[str, int] | None:
     first = None
     for name in STORED_FIELDS:
         a = getattr(traj, name)
-        bad = ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+        bad = ~np.isfinite(a.reshape(a.shape[0], int(np.prod(a.shape[1:])))).all(axis=1)
         if bad.any() and (first is None or int(np.argmax(bad)) < first[1]):
             first = (name, int(np.argmax(bad)))
     return first

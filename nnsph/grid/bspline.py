@@ -57,7 +57,7 @@ ORDERS = (2, 3)  # quadratic, cubic
 
 
 @njit(inline="always", fastmath=True, cache=True)
-def _weights_1d(u, order):
+def weights_1d(u, order):
     """First node index and the (order + 1) weights of node coordinate u (w3 = 0 for order 2)."""
     if order == 2:
         base = int(math.floor(u + 0.5)) - 1
@@ -111,8 +111,8 @@ def splat_bspline(x, q, dx, out, scratch, order=2):
         for c in range(m):
             buf[c] = 0.0
         for p in range(t * n // nchunks, (t + 1) * n // nchunks):
-            bi, a0, a1, a2, a3 = _weights_1d(x[p, 0] * inv - 0.5, order)
-            bj, b0, b1, b2, b3 = _weights_1d(x[p, 1] * inv - 0.5, order)
+            bi, a0, a1, a2, a3 = weights_1d(x[p, 0] * inv - 0.5, order)
+            bj, b0, b1, b2, b3 = weights_1d(x[p, 1] * inv - 0.5, order)
             bi = _clamp_base(bi, nx, order)
             bj = _clamp_base(bj, ny, order)
             if nk == 1 and bi >= 0 and bi + npts <= nx and bj >= 0 and bj + npts <= ny:
@@ -151,8 +151,8 @@ def interp_bspline(g, dx, x, out, order=2):
     npts = order + 1
     inv = 1.0 / dx
     for p in prange(n):
-        bi, a0, a1, a2, a3 = _weights_1d(x[p, 0] * inv - 0.5, order)
-        bj, b0, b1, b2, b3 = _weights_1d(x[p, 1] * inv - 0.5, order)
+        bi, a0, a1, a2, a3 = weights_1d(x[p, 0] * inv - 0.5, order)
+        bj, b0, b1, b2, b3 = weights_1d(x[p, 1] * inv - 0.5, order)
         bi = _clamp_base(bi, nx, order)
         bj = _clamp_base(bj, ny, order)
         for k in range(nk):
@@ -172,8 +172,8 @@ def interp_bspline(g, dx, x, out, order=2):
 
 
 @njit(inline="always", fastmath=True, cache=True)
-def _dweights_1d(u, order):
-    """Derivatives d/du of the (order + 1) weights of `_weights_1d` (same first node)."""
+def dweights_1d(u, order):
+    """Derivatives d/du of the (order + 1) weights of `weights_1d` (same first node)."""
     if order == 2:
         base = int(math.floor(u + 0.5)) - 1
         f = u - base  # in [0.5, 1.5)
@@ -196,10 +196,10 @@ def grad_interp_bspline(g, dx, x, out, order=3):
     for p in prange(x.shape[0]):
         u = x[p, 0] * inv - 0.5
         v = x[p, 1] * inv - 0.5
-        bi, a0, a1, a2, a3 = _weights_1d(u, order)
-        bj, b0, b1, b2, b3 = _weights_1d(v, order)
-        _, da0, da1, da2, da3 = _dweights_1d(u, order)
-        _, db0, db1, db2, db3 = _dweights_1d(v, order)
+        bi, a0, a1, a2, a3 = weights_1d(u, order)
+        bj, b0, b1, b2, b3 = weights_1d(v, order)
+        _, da0, da1, da2, da3 = dweights_1d(u, order)
+        _, db0, db1, db2, db3 = dweights_1d(v, order)
         bi = _clamp_base(bi, nx, order)
         bj = _clamp_base(bj, ny, order)
         gx = 0.0

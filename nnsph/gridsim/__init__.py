@@ -10,5 +10,5 @@ One learned step spans K WCSPH steps (K = 33: one 30 fps frame). Modules, one pe
 - `corrector`: the neighbour-free, compression-only volume corrector;
 - `step`: one learned step at run time (Numba kernels + the network's forward pass);
 - `differentiable`: the same step in torch, for training;
-- `stepper`: the frame stepper that runs a scene's whole trajectory (`GridSimModel`).
+- `solver`: the `nnsph.solver.Solver` that steps a scene's frames (`GridSimSolver`).
 """

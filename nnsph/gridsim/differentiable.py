@@ -17,7 +17,7 @@ from nnsph.gridsim.corrector import solid_density, wall_stencil
 from nnsph.gridsim.grid import PHI_EMPTY, fluid_window, window_solid
 from nnsph.gridsim.particles import n_parts, project
 from nnsph.gridsim.spec import GridSimSpec
-from nnsph.gridsim.step import gravity_time
+from nnsph.gridsim.step import gravity_time, window_pad
 
 
 def bspline(x: torch.Tensor, dx: float, shape: tuple[int, int], grad: bool = False):
@@ -103,7 +103,8 @@ def learned_step(net, spec: GridSimSpec, solid: np.ndarray, gravity, x, V, V_pre
     """One learned step: (x_new, V_new, clamps, window) for x, V, V_prev [n, 2] tensors in
     scene coordinates; solid (nx, ny) bool of the scene; first: the run's first step."""
     dx = spec.cell_size
-    w = fluid_window(x.detach().numpy(), dx, solid.shape, spec.pad, spec.multiple)
+    speed = float(V.detach().norm(dim=1).max()) if len(V) else 0.0
+    w = fluid_window(x.detach().numpy(), dx, solid.shape, window_pad(spec, speed, gravity), spec.multiple)
     shape = w.shape
     ncell = w.nx * w.ny
     solid_w = window_solid(solid, w)

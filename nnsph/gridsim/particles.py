@@ -17,20 +17,26 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from nnsph.grid.bspline import _weights_1d
+from nnsph.grid.bspline import weights_1d
+from nnsph.util.fastmath import NAN_SAFE
 
 EPS = 1e-3  # cells inside the free cell a projected particle lands in
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(parallel=True, fastmath=NAN_SAFE, cache=True)
 def interp_velocity(g, dx, x, out):
     """out [n, 2] = sum_c w_c(x_p) g[c] for g (nx, ny, 2), quadratic B-splines, nodes outside
-    the window dropped (as `nnsph.grid.bspline.interp_bspline`, fixed to 2 components)."""
+    the window dropped (as `nnsph.grid.bspline.interp_bspline`, fixed to 2 components); a
+    non-finite position gives a NaN velocity (a check downstream sees it)."""
     nx, ny = g.shape[0], g.shape[1]
     inv = 1.0 / dx
     for p in prange(x.shape[0]):
-        bi, a0, a1, a2, _ = _weights_1d(x[p, 0] * inv - 0.5, 2)
-        bj, b0, b1, b2, _ = _weights_1d(x[p, 1] * inv - 0.5, 2)
+        if not (math.isfinite(x[p, 0]) and math.isfinite(x[p, 1])):
+            out[p, 0] = np.nan
+            out[p, 1] = np.nan
+            continue
+        bi, a0, a1, a2, _ = weights_1d(x[p, 0] * inv - 0.5, 2)
+        bj, b0, b1, b2, _ = weights_1d(x[p, 1] * inv - 0.5, 2)
         sx = 0.0
         sy = 0.0
         for a in range(3):
@@ -49,13 +55,16 @@ def interp_velocity(g, dx, x, out):
         out[p, 1] = sy
 
 
-@njit(fastmath=True, cache=True)
+@njit(fastmath=NAN_SAFE, cache=True)
 def max_speed(g):
-    """Largest |u| [length / s] of a grid velocity g (nx, ny, 2)."""
+    """Largest |u| [length / s] of a grid velocity g (nx, ny, 2); NaN if any component is
+    NaN, inf if any is infinite."""
     m = 0.0
     for i in range(g.shape[0]):
         for j in range(g.shape[1]):
             s = g[i, j, 0] * g[i, j, 0] + g[i, j, 1] * g[i, j, 1]
+            if s != s:
+                return np.nan
             m = max(m, s)
     return math.sqrt(m)
 
@@ -88,13 +97,16 @@ def _free(solid, i, j):
     return 0 <= i < solid.shape[0] and 0 <= j < solid.shape[1] and not solid[i, j]
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(parallel=True, fastmath=NAN_SAFE, cache=True)
 def project_out_of_solids(x, x_start, solid, dx, clamped):
     """In place on x [n, 2] (scene coordinates [length]); solid (nx, ny) bool of the scene;
-    x_start [n, 2] positions at the start of the step; clamped [n] int64 gets 1 where moved."""
+    x_start [n, 2] positions at the start of the step; clamped [n] int64 gets 1 where moved.
+    A non-finite position stays as it is (the run's NaN check stops it)."""
     nx, ny = solid.shape
     for p in prange(x.shape[0]):
         clamped[p] = 0
+        if not (math.isfinite(x[p, 0]) and math.isfinite(x[p, 1])):
+            continue
         u = x[p, 0] / dx
         v = x[p, 1] / dx
         i = int(math.floor(u))

@@ -27,7 +27,18 @@ from nnsph.gridsim.grid import StateBuffers, fluid_window, grid_state, no_penetr
 from nnsph.gridsim.particles import advect_rk2, interp_velocity, max_speed, n_parts, project
 from nnsph.gridsim.spec import GridSimSpec
 from nnsph.models.gridnet import GridNet
+from nnsph.solver import SolverError
 from nnsph.util.timers import OFF, Timers
+
+
+def window_pad(spec: GridSimSpec, speed: float, gravity) -> int:
+    """Cells of window around the fluid for a step whose fastest particle moves at `speed`
+    [length / s]: at least `spec.pad`, and 2 cells (the B-spline stencil) beyond the step's
+    largest ballistic displacement speed T + |g| T^2 / 2 (T = step_seconds), so that no particle
+    leaves the window, where the velocity reads 0, within the step."""
+    T = spec.step_seconds
+    reach = (speed * T + 0.5 * float(np.hypot(*gravity)) * T * T) / spec.cell_size
+    return max(spec.pad, int(np.ceil(reach)) + 2)
 
 
 def network_input(phi, u, u_prev, solid_w, v_scale: float) -> np.ndarray:
@@ -101,7 +112,8 @@ class LearnedStep:
         learned step; returns the particles projected out of solids."""
         spec, dx = self.spec, self.spec.cell_size
         with timers.section("grid_state"):
-            w = fluid_window(x, dx, self.solid.shape, spec.pad, spec.multiple)
+            pad = window_pad(spec, max_speed(V.reshape(-1, 1, 2)), self.g)
+            w = fluid_window(x, dx, self.solid.shape, pad, spec.multiple)
             origin = np.array([w.i0 * dx, w.j0 * dx])
             solid_w, rho_solid, rho, p, stencil = self._window_arrays(w)
             np.subtract(x, origin, out=self.x_local)
@@ -111,6 +123,10 @@ class LearnedStep:
             z = torch.from_numpy(network_input(phi, u, u_prev, solid_w, spec.velocity_scale))
             with torch.inference_mode():
                 r = self.net(z)[0].numpy().astype(np.float64)
+            if not np.isfinite(r).all():
+                bad = int((~np.isfinite(r)).sum())
+                raise SolverError(f"network output check failed at learned step {self.steps + 1}: {bad} non-finite "
+                                  f"value(s) of {r.size} in the network's output", self.steps + 1, "nan")
             if spec.output == "pressure":
                 r = pressure_to_accel(r)
         with timers.section("advection"):

@@ -25,7 +25,7 @@ from numba import njit, prange
 
 import numba
 
-from nnsph.grid.bspline import _clamp_base, _dweights_1d, _pick, _weights_1d, splat_bspline
+from nnsph.grid.bspline import _clamp_base, dweights_1d, _pick, weights_1d, splat_bspline
 from nnsph.pressure.base import PressureModel
 from nnsph.scene.config import Scene
 from nnsph.sph.boundary import boundary_particles
@@ -65,10 +65,10 @@ def grid_to_particles_eos(rho, p, phi, dx, x, m, rho_scale, f_out, rho_out, p_ou
     for q in prange(x.shape[0]):
         u = x[q, 0] * inv - 0.5
         v = x[q, 1] * inv - 0.5
-        bi, a0, a1, a2, a3 = _weights_1d(u, ORDER)
-        bj, b0, b1, b2, b3 = _weights_1d(v, ORDER)
-        _, da0, da1, da2, da3 = _dweights_1d(u, ORDER)
-        _, db0, db1, db2, db3 = _dweights_1d(v, ORDER)
+        bi, a0, a1, a2, a3 = weights_1d(u, ORDER)
+        bj, b0, b1, b2, b3 = weights_1d(v, ORDER)
+        _, da0, da1, da2, da3 = dweights_1d(u, ORDER)
+        _, db0, db1, db2, db3 = dweights_1d(v, ORDER)
         bi = _clamp_base(bi, nx, ORDER)
         bj = _clamp_base(bj, ny, ORDER)
         gx = 0.0

@@ -43,7 +43,7 @@ def check_cnn_for_scene(meta: dict, scene: Scene, P: SPHParams) -> list[str]:
     return notes
 
 
-class CNNPressure(GridModel):
+class UNetPressure(GridModel):
     """Neural `PressureModel` with the whole-field U-Net (see the module docstring)."""
 
     name = "cnn"
@@ -87,8 +87,8 @@ class CNNPressure(GridModel):
             grid_to_particles(f_grid, self.dx, x, out.f)
 
 
-def untrained_cnn(scene: Scene, P: SPHParams, width: int = 8, levels: int = 3) -> CNNPressure:
-    """A `CNNPressure` with an untrained U-Net of the default architecture (`CNNConfig`'s width
+def untrained_cnn(scene: Scene, P: SPHParams, width: int = 8, levels: int = 3) -> UNetPressure:
+    """A `UNetPressure` with an untrained U-Net of the default architecture (`CNNConfig`'s width
     and levels; its zeroed head predicts zero forces) fitted to `scene`: the cost of the
     whole-field model's step without a trained model file."""
     from pathlib import Path
@@ -99,6 +99,6 @@ def untrained_cnn(scene: Scene, P: SPHParams, width: int = 8, levels: int = 3) -
             "gamma": P.gamma, "feature_order": list(CHANNELS), "p0": P.B}
     net = UNet(len(CHANNELS), 2, width, levels).eval().requires_grad_(False)
     meta = {"architecture": net.spec(), "feature_spec": spec}
-    model = LoadedModel(net=net, meta=meta, path=Path("<untrained U-Net>"),
+    model = LoadedModel(net=net, meta=meta, path=Path("<untrained U-Net>"), kind="unet",
                         input_divisors=torch.ones(len(CHANNELS)), force_max=1.0)
-    return CNNPressure(scene, P, model)
+    return UNetPressure(scene, P, model)

@@ -30,7 +30,6 @@ from nnsph.eval.bench import bench, write_bench_json
 from nnsph.eval.runs import evaluate
 from nnsph.io.atomic import write_json
 from nnsph.io.trajectory import read_trajectory
-from nnsph.pressure.factory import pressure_model
 from nnsph.render import render_strip_pair
 from nnsph.scene.config import load_scene
 from nnsph.train.loop import config_to_json, fit
@@ -133,7 +132,7 @@ def _eval_job(scene_name: str, mdir: str, edir: str, frames, video: bool, key: d
     if e.exists():
         shutil.rmtree(e)
     scene = load_scene(scene_name)
-    report = evaluate(scene, pressure_model(scene, Path(mdir)), e, frames=frames, video=video, progress=False, threads=1)
+    report = evaluate(scene, str(mdir), e, frames=frames, video=video, progress=False, threads=1)
     _strip(e, scene_name)
     _mark(e, key)
     return report

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nnsph.util.fmt import fmt_value
+
 import nnsph
 from nnsph.data.plots import plot_pressure_histograms
 from nnsph.eval.bars import passes_all
@@ -37,13 +39,9 @@ def _load_metrics(out: Path) -> dict:
 
 
 def fmt(v, digits=3) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if abs(v) >= 1000 or (abs(v) < 1e-3 and v != 0):
-        return f"{v:.2e}"
-    return f"{v:.{digits}g}"
+    """`nnsph.util.fmt.fmt_value`, in exponent form outside [1e-3, 1000) (the report's columns)."""
+    big_or_small = isinstance(v, (float, np.floating)) and v == v and (abs(v) >= 1000 or 0 < abs(v) < 1e-3)
+    return fmt_value(v, digits, sci=big_or_small)
 
 
 def scalar(report: dict, side: str, key: str):

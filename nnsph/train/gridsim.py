@@ -36,16 +36,22 @@ import torch
 import nnsph
 from nnsph.data.dataset import DatasetError, choose_test_sims, dataset_hash, read_metadata
 from nnsph.gridsim.differentiable import learned_step, volume_fraction
-from nnsph.gridsim.spec import OUTPUTS, GridSimSpec
-from nnsph.io.atomic import torch_save
+from nnsph.gridsim.spec import GridSimSpec
 from nnsph.models.gridnet import GridNet
-from nnsph.models.modelfile import FORMAT, FORMAT_VERSION, _resolve
+from nnsph.models.modelfile import save_model
 from nnsph.scene.config import scene_from_dict
 from nnsph.train.loop import Architecture, TrainResult, config_to_json, fit
 
 
+_SPEC = GridSimSpec()  # the run-time spec's defaults, one place (`nnsph.gridsim.spec`)
+
+
 @dataclass(frozen=True)
 class GridSimConfig:
+    """Training options, then the spec fields a training chooses (`SPEC_FIELDS`, validated by
+    `GridSimSpec` with its ranges); the rest of the spec comes from the dataset (cell size,
+    frame interval, gravity, the fastest training speed)."""
+
     epochs: int = 40
     steps_per_epoch: int = 250
     unroll: int = 3
@@ -53,27 +59,41 @@ class GridSimConfig:
     learning_rate: float = 2e-3
     lr_end: float = 0.05
     volume_weight: float = 1.0
-    # the model's run-time spec, its defaults from `GridSimSpec` (one place)
-    widths: tuple[int, ...] = GridSimSpec.widths
-    substeps: int = GridSimSpec.substeps
-    accel_scale: float = GridSimSpec.accel_scale
-    velocity_scale: float = GridSimSpec.velocity_scale
-    pad: int = GridSimSpec.pad
-    flip: float = GridSimSpec.flip
-    corrector_iterations: int = GridSimSpec.corrector_iterations
-    corrector_beta: float = GridSimSpec.corrector_beta
-    corrector_walls: str = GridSimSpec.corrector_walls
-    output: str = GridSimSpec.output
+    widths: tuple[int, ...] = _SPEC.widths
+    substeps: int = _SPEC.substeps
+    accel_scale: float = _SPEC.accel_scale
+    velocity_scale: float = _SPEC.velocity_scale
+    pad: int = _SPEC.pad
+    flip: float = _SPEC.flip
+    corrector_iterations: int = _SPEC.corrector_iterations
+    corrector_beta: float = _SPEC.corrector_beta
+    corrector_walls: str = _SPEC.corrector_walls
+    output: str = _SPEC.output
     test_samples: int = 48
     seed: int = 0
 
+    SPEC_FIELDS = ("widths", "substeps", "accel_scale", "velocity_scale", "pad", "flip", "corrector_iterations",
+                   "corrector_beta", "corrector_walls", "output")
+
     def __post_init__(self):
-        if self.epochs < 1 or self.steps_per_epoch < 1 or self.unroll < 1 or self.substeps < 1:
-            raise ValueError("epochs, steps_per_epoch, unroll and substeps must be at least 1")
-        if not self.learning_rate > 0 or self.noise < 0 or self.volume_weight < 0 or not 0 <= self.flip <= 1:
-            raise ValueError("learning_rate > 0, noise >= 0, volume_weight >= 0 and flip in [0, 1] are required")
-        if self.output not in OUTPUTS:
-            raise ValueError(f"output must be one of {', '.join(OUTPUTS)}, got {self.output!r}")
+        if self.epochs < 1 or self.steps_per_epoch < 1 or self.unroll < 1:
+            raise ValueError("epochs, steps_per_epoch and unroll must be at least 1")
+        if not self.learning_rate > 0 or self.noise < 0 or self.volume_weight < 0:
+            raise ValueError("learning_rate > 0, noise >= 0 and volume_weight >= 0 are required")
+        self.spec_for()  # the spec fields with GridSimSpec's types and ranges
+
+    def spec_for(self, **dataset) -> GridSimSpec:
+        """The model's spec: this config's `SPEC_FIELDS` and the dataset's fields; ValueError
+        naming the field and its range."""
+        from pydantic import ValidationError
+
+        from nnsph.scene.config import format_validation
+
+        chosen = {k: getattr(self, k) for k in self.SPEC_FIELDS}
+        try:
+            return GridSimSpec(**chosen, multiple=2 ** (len(self.widths) - 1), **dataset)
+        except ValidationError as err:
+            raise ValueError(format_validation(err, "gridsim training config", "option")) from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +132,14 @@ def load_runs(dataset_dir: Path) -> tuple[list[Run], dict]:
     return runs, meta
 
 
+def fastest_speed(run: Run) -> float:
+    """The fastest step-average particle speed [length / s] of a run (at least 1e-9)."""
+    if run.X.shape[0] < 2:
+        return 1e-9
+    d = np.diff(run.X, axis=0)
+    return max(float(np.sqrt((d ** 2).sum(-1).max())) / run.step, 1e-9)
+
+
 def initial_state(run: Run, t: int):
     """(x, V, V') at frame t of a run (velocities 0 before the first frame)."""
     X, h = run.X, run.step
@@ -130,15 +158,20 @@ class GridSimTrainer:
         self.runs, self.meta = load_runs(dataset_dir)
         self.config, self.dataset_dir = config, Path(dataset_dir)
         r0 = self.runs[0]
-        self.spec = GridSimSpec(cell_size=float(self.meta["cell_size"]), K=int(round(r0.step / r0.dt)), dt=r0.dt,
-                                step_seconds=r0.step, substeps=config.substeps, accel_scale=config.accel_scale,
-                                velocity_scale=config.velocity_scale, pad=config.pad,
-                                multiple=2 ** (len(config.widths) - 1), flip=config.flip,
-                                corrector_iterations=config.corrector_iterations,
-                                corrector_beta=config.corrector_beta, corrector_walls=config.corrector_walls,
-                                output=config.output, widths=tuple(config.widths))
-        test = set(choose_test_sims(np.arange(len(self.runs)), self.meta))
         S = config.unroll
+        longest = max(r.X.shape[0] for r in self.runs)
+        if longest <= S:
+            raise DatasetError(f"{dataset_dir}: unroll = {S} needs runs of more than {S} frames; the longest run "
+                               f"has {longest}: set unroll below {longest} or generate longer runs")
+        gravities = {tuple(np.round(r.gravity, 12)) for r in self.runs}
+        if len(gravities) != 1:
+            raise DatasetError(f"{dataset_dir}: shards have different gravities {sorted(gravities)}; a model "
+                               "records one training gravity")
+        dx = float(self.meta["cell_size"])
+        self.spec = config.spec_for(cell_size=dx, K=int(round(r0.step / r0.dt)), dt=r0.dt, step_seconds=r0.step,
+                                    gravity=tuple(float(g) for g in r0.gravity),
+                                    max_speed_cells=max(fastest_speed(r) for r in self.runs) / dx)
+        test = set(choose_test_sims(np.arange(len(self.runs)), self.meta))
         self.train_ids = [k for k in range(len(self.runs)) if k not in test and self.runs[k].X.shape[0] > S]
         self.test_ids = [k for k in sorted(test) if self.runs[k].X.shape[0] > S]
         self.n_train = config.steps_per_epoch
@@ -222,7 +255,6 @@ class GridSimTrainer:
     def save_model(self, out_dir: Path, history: list[dict]) -> Path:
         meta = {
             "feature_spec": self.spec.to_json(),
-            "normalization": {"velocity_scale": self.spec.velocity_scale, "accel_scale": self.spec.accel_scale},
             "training": {"config": config_to_json(self.config), "epochs_done": len(history),
                          "optimizer_steps": self.step_count, "n_runs": len(self.runs),
                          "train_runs": len(self.train_ids), "test_runs": len(self.test_ids),
@@ -232,7 +264,7 @@ class GridSimTrainer:
             "dataset_hash": dataset_hash(self.dataset_dir), "dataset": str(self.dataset_dir),
             "nnsph_version": nnsph.__version__,
         }
-        return save_gridsim_model(out_dir, self.net, meta)
+        return save_model(out_dir, self.net, meta)
 
     def plot(self, history: list[dict], path: Path) -> Path:
         import matplotlib
@@ -252,19 +284,6 @@ class GridSimTrainer:
         fig.savefig(path, dpi=100)
         plt.close(fig)
         return path
-
-
-def save_gridsim_model(path, net: GridNet, meta: dict) -> Path:
-    """Write a gridsim model file (`nnsph.models.modelfile` format, architecture "gridnet")."""
-    import json
-
-    path = _resolve(path, saving=True)
-    meta = json.loads(json.dumps({**meta, "architecture": net.spec()}))
-    payload = {"format": FORMAT, "format_version": FORMAT_VERSION,
-               "state_dict": {k: v.detach().clone().contiguous() for k, v in net.state_dict().items()},
-               "meta": meta}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return torch_save(payload, path)
 
 
 ARCH = Architecture(name="gridsim", summary="the learned grid simulator (nnsph.gridsim) on a particle-frame "

@@ -44,6 +44,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 from nnsph.data.dataset import dataset_hash, read_metadata
 from nnsph.io.atomic import torch_save, write_text
+from nnsph.util.fmt import fmt_value
 
 CHECKPOINT_NAME = "checkpoint.pt"
 CHECKPOINT_FORMAT = "nnsph-checkpoint"
@@ -179,7 +180,7 @@ def _count(n: int, noun: str) -> str:
 
 
 def _fmt(c: float) -> str:
-    return "-" if math.isnan(c) else f"{c:.4e}"
+    return fmt_value(c, 5, sci=True)
 
 
 def _load_checkpoint(path: Path) -> dict:
