@@ -412,3 +412,40 @@ def test_pressure_output_is_minus_the_gradient_and_curl_free():
     np.testing.assert_allclose(curl[2:-2, 2:-2], 0.0, atol=1e-12)
     with pytest.raises(ValueError, match="output"):
         GridSimSpec(output="force")
+
+
+@pytest.mark.parametrize("damage, match", [
+    ("truncate", "not an nnsph model file|unreadable"),
+    ("foreign", "no format 'nnsph-model' marker"),
+    ("arch_string", "meta.architecture: expected a table"),
+    ("spec_string", "meta.feature_spec: expected a table"),
+    ("widths", "meta.architecture.widths"),
+    ("tensor_shape", "inconsistent model file"),
+])
+def test_corrupt_foreign_and_poisoned_gridnet_files_are_refused(tmp_path, damage, match):
+    from nnsph.models.modelfile import bundled_model_path
+
+    src = bundled_model_path("gridsim")
+    (tmp_path / "bad").mkdir()
+    path = tmp_path / "bad" / "model.pt"
+    if damage == "truncate":
+        path.write_bytes(src.read_bytes()[:5000])
+    else:
+        payload = torch.load(src, weights_only=True)
+        if damage == "foreign":
+            payload = {"state_dict": payload["state_dict"]}
+        elif damage == "arch_string":
+            payload["meta"]["architecture"] = "gridnet"
+        elif damage == "spec_string":
+            payload["meta"]["feature_spec"] = "fast"
+        elif damage == "widths":
+            payload["meta"]["architecture"]["widths"] = [8, 16, "32"]
+        else:
+            key = next(iter(payload["state_dict"]))
+            payload["state_dict"][key] = torch.zeros(3)
+        torch.save(payload, path)
+    with pytest.raises(ModelFileError, match=match):
+        build_solver(load_scene("dam_break"), str(tmp_path / "bad"))
+    r = CliRunner().invoke(app, ["simulate", "dam_break", "--solver", str(tmp_path / "bad"), "--quiet",
+                                 "--out", str(tmp_path / "run")])
+    assert r.exit_code == 2 and "Traceback" not in r.output
