@@ -7,7 +7,7 @@ scene scaled to ~20k, ~100k and ~1M fluid particles, for 1 and 2 threads in one 
 
 A model step is neighbour-free: grid viscosity (`nnsph.grid.viscosity`), walls from the flag
 grid, no neighbour search. The U-Net is an untrained one of the default architecture
-(`nnsph.pressure.unet.untrained_cnn`): its cost does not depend on the weights.
+(`nnsph.pressure.unet.untrained_unet`): its cost does not depend on the weights.
 
 Per size and thread count (the thesis scene at 1 thread only, as its runs use) the solvers advance in interleaved turns (so that a load shared with
 other jobs hits them alike) in two copies each: one untimed inside (the whole step, timed per
@@ -67,7 +67,7 @@ def scene_for(size: str):
 
 def make_model(kind: str, scene):
     from nnsph.pressure.factory import pressure_model
-    from nnsph.pressure.unet import untrained_cnn
+    from nnsph.pressure.unet import untrained_unet
     from nnsph.pressure.wcsph import WCSPHPressure
     from nnsph.sph.params import SPHParams
 
@@ -76,7 +76,7 @@ def make_model(kind: str, scene):
     if kind == "mlp":
         return pressure_model(scene, "thesis")
     if kind == "unet":
-        return untrained_cnn(scene, SPHParams.from_scene(scene))
+        return untrained_unet(scene, SPHParams.from_scene(scene))
     return pressure_model(scene, kind)
 
 

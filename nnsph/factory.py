@@ -89,7 +89,7 @@ def build_solver(scene: Scene, spec: str | Path = WCSPH, initial: tuple[np.ndarr
     if name == APIC:
         return _apic(scene, spec, options, initial, timers)
     if name == UNET:
-        raise SolverSpecError("no U-Net model is bundled: train one (nnsph train DATA --arch cnn --out DIR) and "
+        raise SolverSpecError("no U-Net model is bundled: train one (nnsph train DATA --arch unet --out DIR) and "
                               "pass its folder, --solver DIR")
     loaded = None
     if name not in PRESETS:

@@ -6,7 +6,7 @@ import pytest
 
 import nnsph.simulation as simulation
 from nnsph.pressure.factory import pressure_model
-from nnsph.pressure.unet import untrained_cnn
+from nnsph.pressure.unet import untrained_unet
 from nnsph.scene.config import load_scene
 from nnsph.sph.neighbours import Neighbours
 from nnsph.sph.params import SPHParams
@@ -34,7 +34,7 @@ def calls(monkeypatch):
 
 def _model(kind, scene):
     if kind == "unet":
-        return untrained_cnn(scene, SPHParams.from_scene(scene))
+        return untrained_unet(scene, SPHParams.from_scene(scene))
     return pressure_model(scene, kind)
 
 

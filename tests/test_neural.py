@@ -242,7 +242,7 @@ def test_fused_step_equals_the_per_operation_path(model_dir, moved_state):
         runs[label] = (sim, nm)
     (a, na), (b, nb) = runs["fused"], runs["staged"]
     assert "prediction" in b.timers.total and not a.timers.total  # the staged run did time its operations
-    assert na.calls == nb.calls == 15 and na.active_total == nb.active_total > 0
+    assert na.calls == nb.calls == 15 and na.n_active_total == nb.n_active_total > 0
     for name in ("x", "v", "rho", "p", "f_p"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert np.array_equal(na.ws.f_grid, nb.ws.f_grid) and np.array_equal(na.ws.p_grid, nb.ws.p_grid)

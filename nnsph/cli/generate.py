@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
         frames: Optional[int] = typer.Option(None, "--frames", min=1, help="shorten every simulation"),
         samples: Optional[str] = typer.Option(None, "--samples",
                                               help="cells (one row per active cell, thesis) or frames (whole "
-                                                   "grids per frame, for --arch cnn); default: the config's"),
+                                                   "grids per frame, for --arch unet); default: the config's"),
         list_: bool = typer.Option(False, "--list", help="list the bundled configs and exit"),
     ) -> None:
         """Run the config's simulations (one Dask task each) and write DIR/metadata.json + shard-*.h5."""

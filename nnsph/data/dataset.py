@@ -278,7 +278,7 @@ def load_dataset(dataset_dir) -> Dataset:
     dataset_dir = Path(dataset_dir)
     meta = read_metadata(dataset_dir)
     if meta.get("layout") == "frames":
-        raise DatasetError(f"{dataset_dir}: a whole-frame dataset (grids per frame, for `nnsph train --arch cnn`), "
+        raise DatasetError(f"{dataset_dir}: a whole-frame dataset (grids per frame, for `nnsph train --arch unet`), "
                            "not per-cell rows")
     n_features = len(meta["feature_order"])
     parts = [_read_shard(dataset_dir / name, n_features) for name in meta["shards"]]

@@ -75,7 +75,7 @@ class GridSimSolver(Solver):
         self.step = LearnedStep(spec, loaded.net, scene.solid_mask(), scene.g, n)
         self.v_limit = speed_limit(scene, self.V)
         self.dx = scene.dx
-        self.steps = self.clamps = 0
+        self.steps = self.n_clipped = 0
         self._f, self._p = np.zeros((n, 2)), np.zeros(n)
         self._rho = np.full(n, SPHParams.from_scene(scene).rho0)
 
@@ -91,7 +91,7 @@ class GridSimSolver(Solver):
         torch.set_num_threads(1)  # one small forward pass per step: more threads only add overhead
         try:
             while self.time < t - 0.5 * self.spec.step_seconds:
-                self.clamps += self.step(self.x, self.V, self.V_prev, self.timers)
+                self.n_clipped += self.step(self.x, self.V, self.V_prev, self.timers)
                 self.steps += 1
                 self.timers.steps = self.steps
                 self._check()
@@ -112,7 +112,7 @@ class GridSimSolver(Solver):
                               self.steps, "blow-up")
 
     def counters(self) -> dict:
-        return {"steps": self.steps, "n_clipped": self.clamps}
+        return {"steps": self.steps, "n_clipped": self.n_clipped}
 
     @property
     def cells_per_call(self) -> float | None:

@@ -60,7 +60,7 @@ class PressureModel:
     def __init__(self, source: str | None = None, notes: list[str] | None = None):
         self.source = source or self.name
         self.notes: list[str] = list(notes or [])
-        self.active_total = 0  # cells evaluated, summed over calls
+        self.n_active_total = 0  # cells evaluated, summed over calls
         self.calls = 0
 
     def __call__(self, x: np.ndarray, v: np.ndarray, P: SPHParams, out: Forces,
@@ -69,7 +69,7 @@ class PressureModel:
 
     @property
     def cells_per_call(self) -> float | None:
-        return self.active_total / self.calls if self.calls else None
+        return self.n_active_total / self.calls if self.calls else None
 
 
 class FrameModel(PressureModel):

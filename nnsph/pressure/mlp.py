@@ -299,7 +299,7 @@ class NeuralPressure(GridModel):
     def _record(self, m: int) -> None:
         """Book-keeping of a call that evaluated (and wrote the forces of) m cells."""
         self._n_written = self.n_active = m
-        self.active_total += m
+        self.n_active_total += m
         self.calls += 1
 
     def _fused(self, x, rho_out, p_out, f_out) -> None:

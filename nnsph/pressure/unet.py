@@ -32,7 +32,7 @@ from nnsph.sph.params import SPHParams
 from nnsph.util.timers import OFF
 
 
-def check_cnn_for_scene(meta: dict, scene: Scene, P: SPHParams) -> list[str]:
+def check_unet_for_scene(meta: dict, scene: Scene, P: SPHParams) -> list[str]:
     """Raise `ModelSpecError` unless the U-Net's spec fits `scene` (any grid size fits); notes."""
     check_spec(meta, {"cell_size": scene.dx, "kernel": "cubic_spline", "support": SUPPORT * scene.h,
                       "rest_density": P.rho0, "gamma": P.gamma, "feature_order": list(CHANNELS)})
@@ -46,13 +46,13 @@ def check_cnn_for_scene(meta: dict, scene: Scene, P: SPHParams) -> list[str]:
 class UNetPressure(GridModel):
     """Neural `PressureModel` with the whole-field U-Net (see the module docstring)."""
 
-    name = "cnn"
+    name = "unet"
 
     def __init__(self, scene: Scene, P: SPHParams, model: LoadedModel):
         if getattr(model.net, "c_in", None) != len(CHANNELS):
             raise ModelSpecError([("architecture", model.meta.get("architecture"), f"U-Net with {len(CHANNELS)} "
                                                                                    "input channels")])
-        self._setup(scene, P, model, check_cnn_for_scene(model.meta, scene, P))
+        self._setup(scene, P, model, check_unet_for_scene(model.meta, scene, P))
         self.ws = GridWorkspace(scene.shape, scene.dx, scene.h)
         self.inp = torch.zeros((1, len(CHANNELS), *scene.shape), dtype=torch.float32)
         self.flags = flag_grid(scene.solid_mask())
@@ -66,7 +66,7 @@ class UNetPressure(GridModel):
             mask = active_mask(inputs[:, 0])
             out = self.model.net(inputs / self.div) * mask[:, None]
         self.n_active = int(mask.sum())
-        self.active_total += self.n_active
+        self.n_active_total += self.n_active
         self.calls += 1
         f = self.ws.f_grid
         f[...] = np.moveaxis(out[0].numpy(), 0, -1)
@@ -87,7 +87,7 @@ class UNetPressure(GridModel):
             grid_to_particles(f_grid, self.dx, x, out.f)
 
 
-def untrained_cnn(scene: Scene, P: SPHParams, width: int = 8, levels: int = 3) -> UNetPressure:
+def untrained_unet(scene: Scene, P: SPHParams, width: int = 8, levels: int = 3) -> UNetPressure:
     """A `UNetPressure` with an untrained U-Net of the default architecture (`CNNConfig`'s width
     and levels; its zeroed head predicts zero forces) fitted to `scene`: the cost of the
     whole-field model's step without a trained model file."""
