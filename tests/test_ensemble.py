@@ -85,11 +85,16 @@ def test_bars_against_the_noise_floor_and_absolute_floors():
 
 
 def test_bars_relative_to_wcsph_and_absolute():
-    bars = quality_bars(_block(model={"late_speed": 0.26, "volume_error_mean": 2.5e-3, "ejected_fraction": 0.05,
+    bars = quality_bars(_block(model={"late_speed": 0.26, "volume_error_mean": 3.5e-3, "ejected_fraction": 0.05,
                                       "nn_distance_q05": 0.45, "clamped_fraction": 2e-3},
                                ref={"late_speed": 0.1, "volume_error_mean": 1e-3, "ejected_fraction": 0.02}))
     assert bars["late_speed"]["limit"] == pytest.approx(0.25) and bars["late_speed"]["pass"] is False
-    assert bars["volume_error_mean"]["limit"] == pytest.approx(2e-3) and bars["volume_error_mean"]["pass"] is False
+    assert bars["volume_error_mean"]["limit"] == pytest.approx(3e-3) and bars["volume_error_mean"]["pass"] is False
+    # volume: 2x WCSPH's, but never below 0.3% (a 32-cell column 0.1 cell short)
+    vol = lambda m, r: quality_bars(_block(model={"volume_error_mean": m}, ref={"volume_error_mean": r}))[  # noqa: E731
+        "volume_error_mean"]
+    assert vol(2.9e-3, 1e-4) == {"value": 2.9e-3, "limit": 3e-3, "pass": True}
+    assert vol(4.1e-3, 2e-3)["limit"] == pytest.approx(4e-3) and vol(4.1e-3, 2e-3)["pass"] is False
     assert bars["ejected_fraction"]["limit"] == pytest.approx(0.04) and bars["ejected_fraction"]["pass"] is False
     assert bars["nn_distance_q05"] == {"value": 0.45, "limit": 0.5, "pass": False}
     assert bars["clamped_fraction"]["pass"] is False and passes_all(bars) is False

@@ -25,7 +25,7 @@ ABSOLUTE_FLOOR = {"mass_profile_x": 0.08, "mass_profile_y": 0.08, "com_distance"
 FLOOR_BARS = {"mass_profile_x": FLOOR_FACTOR, "mass_profile_y": FLOOR_FACTOR, "com_distance": FLOOR_FACTOR,
               "late_profile_x": SHAPE_FACTOR, "late_profile_y": SHAPE_FACTOR}
 LATE_SPEED_FACTOR, LATE_SPEED_SLACK = 2.0, 0.05  # late_speed <= 2x WCSPH's + 0.05 cells/s
-VOLUME_FACTOR = 2.0  # volume_error_mean <= 2x WCSPH's
+VOLUME_FACTOR, VOLUME_FLOOR = 2.0, 0.003  # volume_error_mean <= max(2x WCSPH's, 0.3%): docs/quality_bars.md
 MIN_NN_DISTANCE = 0.5  # cells: nn_distance_q05 at least this
 MAX_CLAMPED = 1e-3  # clamps per fluid particle-step
 EJECTED_SLACK = 0.02  # ejected_fraction <= WCSPH's + 2 points
@@ -67,7 +67,7 @@ def quality_bars(ensemble: dict) -> dict[str, dict]:
                                   None if ref_speed is None else LATE_SPEED_FACTOR * ref_speed + LATE_SPEED_SLACK)
     ref_vol = ref["volume_error_mean"]["median"]
     bars["volume_error_mean"] = _at_most(model["volume_error_mean"]["median"],
-                                         None if ref_vol is None else VOLUME_FACTOR * ref_vol)
+                                         None if ref_vol is None else max(VOLUME_FACTOR * ref_vol, VOLUME_FLOOR))
     nn = model["nn_distance_q05"]["median"]
     bars["nn_distance_q05"] = _bar(nn, MIN_NN_DISTANCE, False if nn is None else bool(nn >= MIN_NN_DISTANCE))
     bars["clamped_fraction"] = _at_most(model["clamped_fraction"]["median"], MAX_CLAMPED)
