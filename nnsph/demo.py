@@ -1,11 +1,13 @@
-"""`make demo`: the bundled dam break run by WCSPH, the learned grid simulator and thesis model 3.
+"""`make demo`: the bundled dam break run by WCSPH, the APIC grid fluid, the learned grid
+simulator and thesis model 3.
 
 Writes OUT/:
-- side_by_side.mp4: WCSPH | gridsim | thesis, member 0 of each;
+- side_by_side.mp4: WCSPH | apic | gridsim | thesis, member 0 of each;
 - strips_dam_break.png: every 40th frame of the same runs, one row per solver;
 - comparison.md / comparison.json: K-member ensembles of each model against K WCSPH members,
   with the quality bars of docs/quality_bars.md (WCSPH's member-to-member distance as tolerance);
-- speed.json: the learned grid simulator's simulated seconds per wall second against WCSPH's;
+- speed.json: apic's and the learned grid simulator's simulated seconds per wall second against
+  WCSPH's, whole runs on one thread;
 - timing.md / timing.json: thesis Table 6.1, thesis model 3's pressure-force time per step;
 - runs/: every member's scene.toml and trajectory.h5;
 then prints a short summary with the bars. Without bundled models it runs WCSPH alone.
@@ -21,7 +23,7 @@ from nnsph.io.atomic import write_json, write_text
 from nnsph.scene.config import load_scene
 
 SCENE = "dam_break"
-LABELS = {"WCSPH": "WCSPH", "gridsim": "gridsim", "thesis": "thesis model 3"}
+LABELS = {"WCSPH": "WCSPH", "apic": "apic", "gridsim": "gridsim", "thesis": "thesis model 3"}
 
 
 def _label(name: str) -> str:
@@ -39,7 +41,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     from nnsph.eval.bars import AT_LEAST, BAR_NAMES, fmt_value
     from nnsph.eval.compare import REFERENCE, compare, run_dir
     from nnsph.io.trajectory import read_trajectory
-    from nnsph.factory import GRIDSIM, THESIS
+    from nnsph.factory import APIC, GRIDSIM, THESIS
     from nnsph.models.modelfile import bundled_model_path
     from nnsph.render import render_videos
 
@@ -49,12 +51,14 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     models = {name: name for name in (GRIDSIM, THESIS) if bundled_model_path(name).is_file()}
     if not models:
         return _wcsph_only(scene, out, console)
+    if _has_apic():
+        models = {APIC: APIC, **models}
     command = "nnsph demo" + (f" --frames {frames}" if frames else "")
     result = compare(models, {scene.name: scene}, out, ensemble=ensemble, workers=workers, command=command)
     names = [REFERENCE, *models]
     trajs = [read_trajectory(run_dir(out, scene.name, name, 0)) for name in names]
     video = render_videos(trajs, [_label(n) for n in names], out / "side_by_side.mp4", fps=scene.time.fps)
-    speed = _speed(scene, out) if GRIDSIM in models else None
+    speed = _speed(scene, out, [m for m in (APIC, GRIDSIM) if m in models])
     timing = _timing(scene, out, bench_steps) if THESIS in models else None
 
     entry = result["results"][scene.name]
@@ -69,10 +73,10 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
         failed = [f"{k} {fmt_value(bars[k]['value'])} {'<' if k in AT_LEAST else '>'} {fmt_value(bars[k]['limit'])}"
                   for k in BAR_NAMES if k in bars and bars[k]["pass"] is False]
         lines.append(f"    {_label(name):24s} {passed}/{len(bars)}" + (f"; fails {', '.join(failed)}" if failed else ""))
-    if speed is not None:
-        lines.append(f"  speed, simulated s per wall s (one thread, whole run): WCSPH "
-                     f"{speed['wcsph']['sim_seconds_per_wall_second']:.2f}, gridsim "
-                     f"{speed['model']['sim_seconds_per_wall_second']:.2f} = {speed['speedup']:.1f}x WCSPH")
+    if speed:
+        wc = speed[0]["wcsph"]["sim_seconds_per_wall_second"]
+        lines.append(f"  speed, simulated s per wall s (one thread, whole run): WCSPH {wc:.2f}, " + ", ".join(
+            f"{s['solver']} {s['model']['sim_seconds_per_wall_second']:.2f} = {s['speedup']:.1f}x WCSPH" for s in speed))
     if timing is not None:
         lines.append(f"  thesis model 3 pressure-force time per step ({timing['window']}): {timing['ratio']:.2f}x "
                      f"WCSPH (thesis: 3.98x)")
@@ -81,14 +85,21 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     return {"comparison": result, "speed": speed, "timing": timing}
 
 
-def _speed(scene, out: Path) -> dict:
-    """speed.json: WCSPH and the bundled grid simulator over the whole run, one thread each."""
+def _speed(scene, out: Path, solvers: list[str]) -> list[dict]:
+    """speed.json: WCSPH and each of `solvers` over the whole run, one thread each."""
     from nnsph.eval.bench import frame_bench
-    from nnsph.factory import GRIDSIM
 
-    speed = frame_bench(scene, GRIDSIM, threads=1)
+    speed = [frame_bench(scene, s, threads=1) for s in solvers]
     write_json(out / "speed.json", speed)
     return speed
+
+
+def _has_apic() -> bool:
+    try:
+        import nnsph.apic.solver  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _timing(scene, out: Path, bench_steps: int | None) -> dict:
