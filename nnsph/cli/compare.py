@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shlex
 from pathlib import Path
 from typing import Annotated, Optional
@@ -10,19 +11,19 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from nnsph.cli.common import check_out_dir
+from rich.markup import escape
+
+from nnsph.cli.common import EXIT_FAILED, check_out_dir, fail
 
 DEFAULT_SCENES = "dam_break,resting_fluid,falling_fluid,block_into_pool,two_columns,dam_break_wide"
 
 
-def _fail(console: Console, message: str) -> None:
-    console.print(f"[red]error:[/red] {message}", highlight=False)
-    raise typer.Exit(2)
-
-
-def parse_models(console: Console, items: list[str]) -> dict[str, str]:
+def parse_models(items: list[str]) -> dict[str, str]:
     """NAME=PATH items (PATH: a model folder, model.pt or a preset) -> {name: spec}; a bare
-    preset name stands for itself."""
+    preset name stands for itself. A name names the model's run folders under OUT/runs, so it
+    follows the scene-name rule (`nnsph.scene.config.NAME_PATTERN`); others exit 2."""
+    from nnsph.scene.config import NAME_PATTERN
+
     models = {}
     for item in items:
         name, sep, spec = item.partition("=")
@@ -30,9 +31,12 @@ def parse_models(console: Console, items: list[str]) -> dict[str, str]:
             name, spec = item, item
         name, spec = name.strip(), spec.strip()
         if not name or not spec:
-            _fail(console, f"--model {item!r}: expected NAME=PATH (a model folder or a preset)")
+            fail(f"--model {item!r}: expected NAME=PATH (a model folder or a preset)")
+        if not re.fullmatch(NAME_PATTERN, name):
+            fail(f"--model {item!r}: the name {name!r} may hold only letters, digits, _ . + - (at most 128, not "
+                 "starting with a dot); give the model one as NAME=PATH")
         if name in models or name == "WCSPH":
-            _fail(console, f"--model {item!r}: the name {name!r} is {'WCSPH' if name == 'WCSPH' else 'used twice'}")
+            fail(f"--model {item!r}: the name {name!r} is {'WCSPH' if name == 'WCSPH' else 'used twice'}")
         models[name] = spec
     return models
 
@@ -55,9 +59,14 @@ def compare_command(
                                                      "scene's, normally sph). WCSPH always runs its own.")] = None,
 ) -> None:
     """Every model on every scene as K-member ensembles against one WCSPH ensemble per scene:
-    OUT/comparison.md and .json (medians with spread, pass/fail per bar), OUT/strips_<scene>.png."""
+    OUT/comparison.md and .json (medians with spread, pass/fail per bar), OUT/strips_<scene>.png.
+
+    Exits 1 after writing the report when any member run failed, of any model or of WCSPH (a
+    failed run is not rated, and a comparison that rates fewer runs than asked is no clean
+    result), naming each failed run; exits 2 before any run for bad input.
+    """
     from nnsph.eval.bars import passes_all
-    from nnsph.eval.compare import compare
+    from nnsph.eval.compare import compare, failed_runs
     from nnsph.eval.ensemble import Nudge, RunMismatch
     from nnsph.pressure.factory import pressure_model
     from nnsph.scene.config import SceneError, load_scene
@@ -65,27 +74,30 @@ def compare_command(
     console = Console(soft_wrap=True, width=max(Console().width, 100))
     check_out_dir(out)
     if not model:
-        _fail(console, "give at least one --model NAME=PATH")
-    models = parse_models(console, model)
+        fail("give at least one --model NAME=PATH")
+    models = parse_models(model)
     if viscosity not in (None, "grid", "sph"):
-        _fail(console, f"--viscosity must be grid or sph, got {viscosity!r}")
+        fail(f"--viscosity must be grid or sph, got {viscosity!r}")
     overrides = ([f"time.frames={frames}"] if frames else []) + \
         ([f"physics.model_viscosity={viscosity}"] if viscosity else [])
-    loaded = {}
+    loaded, sources = {}, {}
     for name in [s.strip() for s in scenes.split(",") if s.strip()]:
         try:
             sc = load_scene(name, overrides)
         except SceneError as err:
-            _fail(console, str(err))
-        loaded[sc.name] = sc
+            fail(str(err))
+        if sc.name in loaded:  # one scene name, one run folder: the later would replace the earlier
+            fail(f"--scenes: {sources[sc.name]} and {name} are both scenes named {sc.name!r}; give each scene "
+                 "a name of its own (its TOML's name key)")
+        loaded[sc.name], sources[sc.name] = sc, name
     if not loaded:
-        _fail(console, "--scenes names no scene")
+        fail("--scenes names no scene")
     for m, spec in models.items():  # every model must fit every scene before anything runs
         for s, sc in loaded.items():
             try:
                 pressure_model(sc, spec)
             except ValueError as err:  # ModelFileError, ModelSpecError
-                _fail(console, f"--model {m}={spec} on scene {s}: {err}")
+                fail(f"--model {m}={spec} on scene {s}: {err}")
     args = [a for m, spec in models.items() for a in ("--model", f"{m}={spec}")]
     args += ["--scenes", ",".join(loaded), "--ensemble", str(ensemble), "--out", str(out)]
     args += (["--frames", str(frames)] if frames else []) + (["--seed", str(seed)] if seed else [])
@@ -95,8 +107,8 @@ def compare_command(
         result = compare(models, loaded, out, ensemble=ensemble, frames=frames, nudge=Nudge(seed=seed),
                          workers=workers, progress=not quiet, command=command, resume=resume)
     except RunMismatch as err:
-        _fail(console, str(err))
-    t = Table("model", *result["scenes"], title=f"bars passed ({ensemble} members; {result['host']})")
+        fail(str(err))
+    t = Table("model", *result["scenes"], title=f"bars passed ({ensemble} members; {escape(result['host'])})")
     for m in models:
         cells = []
         for s in result["scenes"]:
@@ -107,7 +119,12 @@ def compare_command(
         t.add_row(m, *cells)
     console.print(t)
     console.print(f"wrote {out}/comparison.md, comparison.json, " + ", ".join(result["figures"])
-                  + f" in {result['seconds'] / 60:.1f} min", highlight=False)
+                  + f" in {result['seconds'] / 60:.1f} min", highlight=False, markup=False)
+    failed = failed_runs(result)
+    for line in failed:
+        console.print(f"[red]failed run, not rated:[/red] {escape(line)}", highlight=False)
+    if failed:
+        raise typer.Exit(EXIT_FAILED)
 
 
 def register(app: typer.Typer) -> None:

@@ -120,6 +120,22 @@ def compare(models: dict[str, str], scenes: dict[str, Scene], out: Path, ensembl
     return result
 
 
+def failed_runs(result: dict) -> list[str]:
+    """'scene solver member k: status' for every member run of a comparison (`compare`'s
+    result or comparison.json) that is not ok, WCSPH's included."""
+    out = []
+    for s in result["scenes"]:
+        entry = result["results"][s]
+        for k, status in enumerate(entry["reference_status"]):
+            if status != "ok":
+                out.append(f"{s} {REFERENCE} member {k}: {status}")
+        for name, m in entry["models"].items():
+            for k, status in enumerate(m["ensemble"]["status"]["model"]):
+                if status != "ok":
+                    out.append(f"{s} {name} member {k}: {status}")
+    return out
+
+
 def write_strips(out: Path, scene: str, names: list[str]) -> Path:
     """OUT/strips_<scene>.png: member 0 of every solver, WCSPH first, one strip above the other."""
     rows = [(read_trajectory(run_dir(out, scene, name, 0)), name) for name in names]

@@ -22,7 +22,7 @@ import numpy as np
 
 import nnsph
 from nnsph.eval.metrics import PAIR_METRICS, RUN_METRICS, jsonable, pair_metrics, run_metrics, sinkhorn_self
-from nnsph.io.trajectory import Trajectory, read_trajectory
+from nnsph.io.trajectory import TRAJECTORY_FILE, Trajectory, open_trajectory_file, read_trajectory
 from nnsph.pressure.base import PressureModel
 from nnsph.io.atomic import write_json
 from nnsph.pressure.factory import BUNDLED, GRID_EOS, ORACLE, WCSPH, bundled_model_path, pressure_model
@@ -109,15 +109,17 @@ def simulate_member(scene: Scene, model: PressureModel, member: int, nudge: Nudg
                     initial=nudge.initial_state(scene, member), out_dir=out_dir)
 
 
-def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int, path: Path) -> dict:
-    """What a member run reports: its status, timing, single-run scalars and Sinkhorn self terms."""
+def run_info(scene: Scene, res: RunResult, model: PressureModel, member: int) -> dict:
+    """What a member run reports: its status, timing, single-run scalars and Sinkhorn self terms.
+    Its folder is not part of it: the folder is the job's (`run_member` adds it as "dir"), so a
+    run.json stays true when its output folder moves."""
     P = SPHParams.from_scene(scene)
     scalars, _ = run_metrics(res.trajectory, P.rho0, P.h, P.m, scene.solid_mask(), scene.dx, "+x")
     ok = scalars["status"] == "ok"
     return jsonable({
         "member": member, "solver": model.name, "source": model.source, "notes": list(model.notes),
         "status": scalars["status"], "steps": res.steps, "seconds": res.seconds, "steps_per_s": res.steps_per_s,
-        "n_clipped": res.n_clipped, "dir": str(path.parent), "metrics": scalars,
+        "n_clipped": res.n_clipped, "metrics": scalars,
         "sinkhorn_self": sinkhorn_self(res.trajectory, scene.dx).tolist() if ok else None,
     })
 
@@ -140,27 +142,60 @@ def job_key(job: RunJob) -> dict:
 
 
 class RunMismatch(ValueError):
-    """A run folder holds a finished run of another configuration."""
+    """A run folder holds a finished run of another configuration, or files that do not agree."""
+
+
+def _recorded_frames(path: Path) -> int | None:
+    """Frames in a trajectory file (None if it cannot be read), without reading them."""
+    try:
+        with open_trajectory_file(path) as f:
+            return int(f["times"].shape[0])
+    except (OSError, KeyError):
+        return None
 
 
 def finished_run(job: RunJob) -> dict | None:
     """The recorded `run_info` of job.out_dir if it holds a finished run of the same `job_key`;
-    None if it holds none. Raises `RunMismatch` for a run of another key."""
-    record = Path(job.out_dir) / RUN_RECORD
-    if not (record.is_file() and (Path(job.out_dir) / "trajectory.h5").is_file()):
+    None if it holds none (no run.json or no trajectory.h5: the member runs again).
+
+    Raises `RunMismatch`, naming the folder or file, for a run of another key, and for a
+    folder whose files cannot be trusted: a run.json that is not a record (unreadable, not
+    JSON, without key and info; it is written atomically, so no interrupted run leaves one),
+    or a trajectory.h5 that is unreadable or holds another number of frames than run.json
+    records (a folder changed after its run). The returned info's "dir" is job.out_dir, so a
+    moved or copied output folder scores its own runs.
+    """
+    folder = Path(job.out_dir)
+    record, traj = folder / RUN_RECORD, folder / TRAJECTORY_FILE
+    if not (record.is_file() and traj.is_file()):
         return None
-    saved = json.loads(record.read_text())
+    try:
+        saved = json.loads(record.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunMismatch(f"{record}: not a readable run record ({type(exc).__name__}: {exc}); delete it to run "
+                          "that member again, or use another output folder") from None
+    if not (isinstance(saved, dict) and isinstance(saved.get("info"), dict)
+            and isinstance(saved["info"].get("metrics"), dict)):
+        raise RunMismatch(f"{record}: not a run record (expected an object with key and info); delete it to run "
+                          "that member again, or use another output folder")
     if saved.get("key") != job_key(job):
         raise RunMismatch(f"{job.out_dir} holds a run of another configuration (scene, model file, member, nudge, "
                           f"frames or nnsph version differ; {record}); use another output folder")
-    return saved["info"]
+    info = saved["info"]
+    expected, found = info["metrics"].get("n_frames"), _recorded_frames(traj)
+    if found is None or found != expected:
+        held = "an unreadable trajectory" if found is None else f"{found} frames"
+        raise RunMismatch(f"{job.out_dir}: {TRAJECTORY_FILE} holds {held}, {RUN_RECORD} records {expected} frames "
+                          "(the folder changed after its run); use another output folder, or delete the folder "
+                          "to run that member again")
+    return {**info, "dir": str(folder)}
 
 
 def run_member(job: RunJob, model: PressureModel | None = None, threads: int | None = 1,
                progress: bool = False) -> dict:
     """Run one member into DIR (scene.toml, trajectory.h5 written as the run goes), then write
-    DIR/run.json (key and info); return its `run_info`. With `job.resume`, a finished run of
-    the same key is reused.
+    DIR/run.json (key and info); return its `run_info` with "dir": job.out_dir. With
+    `job.resume`, a finished run of the same key is reused (`finished_run`).
 
     `model`: a built pressure model to use instead of building `job.model` by the factory;
     `threads`: Numba threads of the run (None: `nnsph.run.simulate`'s choice).
@@ -171,9 +206,9 @@ def run_member(job: RunJob, model: PressureModel | None = None, threads: int | N
     model = model if model is not None else pressure_model(scene, job.model)
     res = simulate_member(scene, model, job.member, job.nudge, job.frames, threads, progress,
                           solver_name=WCSPH if job.model == WCSPH else None, out_dir=job.out_dir)
-    info = run_info(scene, res, model, job.member, res.path)
+    info = run_info(scene, res, model, job.member)
     write_json(Path(job.out_dir) / RUN_RECORD, {"key": job_key(job), "info": info})
-    return info
+    return {**info, "dir": job.out_dir}
 
 
 def score_pair(job: PairJob) -> dict:
