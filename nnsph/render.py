@@ -21,7 +21,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColum
 from rich.text import Text
 
 from nnsph.io.atomic import atomic_path, save_figure
-from nnsph.io.trajectory import BOUNDARY, Trajectory, solid_mask_from_attrs
+from nnsph.io.trajectory import BOUNDARY, Trajectory, no_frames, solid_mask_from_attrs
 
 DPI = 100
 STRIP_PANEL_IN = 2.0  # strip panel edge [inch]
@@ -90,7 +90,7 @@ def _sample_frames(n_frames: int) -> np.ndarray:
 
 def _check(traj: Trajectory) -> None:
     if traj.n_frames == 0:
-        raise ValueError("trajectory has no frames to render")
+        raise no_frames(traj, "render")
 
 
 class _Panel:

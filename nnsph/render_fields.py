@@ -49,7 +49,8 @@ ARROWS_PER_AXIS = 32  # at most; on finer grids every 2nd (3rd, ...) cell gets a
 
 
 class FieldError(ValueError):
-    """A field view cannot be drawn (unknown field, no frames, a model without cell forces)."""
+    """A field view cannot be drawn (unknown field, no frames, a model without cell forces, a
+    frame whose positions or cell forces are not finite)."""
 
 
 class FieldSource:
@@ -79,6 +80,15 @@ class FieldSource:
     def fluid(self, k: int) -> np.ndarray:
         return np.ascontiguousarray(self.traj.positions[k, self.traj.fluid])
 
+    def _not_finite(self, k: int, what: str) -> FieldError:
+        """The error of frame k, whose `what` holds NaN or inf: nothing true can be drawn from it
+        (NaN cell forces would leave no arrows under a legend of a made-up scale)."""
+        status = self.traj.attrs.get("status", "unknown")
+        bad = next((j for j in range(self.traj.n_frames) if not np.isfinite(self.fluid(j)).all()), None)
+        hint = f"; frames 0-{bad - 1} are finite" if bad else ""
+        return FieldError(f"the run of scene {self.scene.name!r} (status {status!r}): frame {k} "
+                          f"(t = {self.traj.times[k]:.4g} s): {what} not finite (NaN or inf), nothing to draw{hint}")
+
     def grid(self, k: int) -> np.ndarray:
         """The field of frame k, (nx, ny), a fresh array."""
         P, x = self.P, self.fluid(k)
@@ -92,13 +102,19 @@ class FieldSource:
         return self.model.ws.p_grid.copy()
 
     def forces(self, k: int) -> np.ndarray:
-        """The model's cell forces of frame k (nx, ny, 2) [force], a fresh array."""
+        """The model's cell forces of frame k (nx, ny, 2) [force], a fresh array; `FieldError`
+        when they are not finite."""
         self._run_model(k)
-        return self.model.ws.f_grid.copy()
+        f = self.model.ws.f_grid.copy()
+        if not np.isfinite(f).all():
+            raise self._not_finite(k, f"the cell forces of model {self.model.name!r} are")
+        return f
 
     def _run_model(self, k: int) -> None:
         if k != self._model_frame:
             x = self.fluid(k)
+            if not np.isfinite(x).all():  # the model would splat NaN positions into its grids
+                raise self._not_finite(k, "the recorded fluid positions are")
             self.model(x, np.zeros_like(x), self.P, Forces.empty(x.shape[0]))
             self._model_frame = k
 

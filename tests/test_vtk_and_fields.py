@@ -95,3 +95,63 @@ def test_field_grids_are_the_model_inputs_and_outputs(dam_run):
     pressure_model(scene, "thesis")(x, np.zeros_like(x), P, out)
     np.testing.assert_allclose(f, out.f, rtol=1e-6, atol=1e-9 * np.abs(out.f).max())
     np.testing.assert_allclose(src.grid(6), src.model.ws.p_grid)
+
+
+# ---------------------------------------------------------------- runs with nothing true to draw
+
+
+@pytest.fixture(scope="module")
+def broken_runs(dam_run, tmp_path_factory):
+    """The dam run rewritten twice: without frames (a run killed before its first frame), and
+    with NaN fluid positions from frame 3 on (a run that blew up)."""
+    import dataclasses
+
+    from nnsph.io.trajectory import write_trajectory
+
+    traj, root = read_trajectory(dam_run), tmp_path_factory.mktemp("broken")
+    empty = dataclasses.replace(traj, **{name: getattr(traj, name)[:0] for name in (
+        "positions", "velocities", "pressure_forces", "densities", "pressures", "times")}, attrs={**traj.attrs,
+                                "status": "interrupted"})
+    write_trajectory(root / "empty", empty)
+    pos = traj.positions.copy()
+    pos[3:, traj.fluid] = np.nan
+    write_trajectory(root / "nan", dataclasses.replace(traj, positions=pos, attrs={**traj.attrs, "status": "nan"}))
+    return root / "empty", root / "nan"
+
+
+def test_render_fields_force_refuses_a_frame_without_finite_forces(dam_run, broken_runs, monkeypatch, tmp_path):
+    _, nan_run = broken_runs
+    r = runner.invoke(app, ["render", str(nan_run), "--fields", "force", "--strip", "every=3"])
+    assert r.exit_code == 2, r.output
+    text = " ".join(r.output.split())
+    assert "'dam_break' (status 'nan'): frame 3" in text and "not finite" in text and "frames 0-2" in text
+    assert not list(nan_run.glob("fields_*"))
+    r = runner.invoke(app, ["render", str(nan_run), "--fields", "force", "--video", str(tmp_path / "f.gif")])
+    assert r.exit_code == 2 and "frame 3" in r.output and not (tmp_path / "f.gif").exists()
+    # finite positions, but a model whose cell forces are NaN (NaN weights): refused as well
+    traj = read_trajectory(dam_run)
+    src = FieldSource(traj, "force", pressure_model(scene_from_dict(tomllib.loads(traj.scene)), "thesis"))
+    run_model = FieldSource._run_model
+
+    def nan_forces(self, k):
+        run_model(self, k)
+        self.model.ws.f_grid[...] = np.nan
+
+    monkeypatch.setattr(FieldSource, "_run_model", nan_forces)
+    from nnsph.render_fields import FieldError, render_field_strip
+
+    with pytest.raises(FieldError, match=r"frame 0 .*cell forces of model .* not finite"):
+        render_field_strip(src, tmp_path / "s.png", every=2)
+    assert not (tmp_path / "s.png").exists()
+
+
+def test_a_run_without_frames_is_refused_by_render_and_export_vtk(broken_runs, tmp_path):
+    empty, _ = broken_runs
+    for args in (["render", str(empty), "--video", str(tmp_path / "v.mp4")],
+                 ["render", str(empty), "--strip", "every=2"], ["render", str(empty)],
+                 ["export-vtk", str(empty), "--out", str(tmp_path / "vtk")]):
+        r = runner.invoke(app, args)
+        assert r.exit_code == 2, (args, r.output)
+        assert "holds no frames" in r.output and "'dam_break' (status 'interrupted')" in r.output, args
+        assert not isinstance(r.exception, ValueError)  # a clean exit, no traceback
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no video, no empty .pvd

@@ -12,12 +12,13 @@ Exit codes, one scheme for every command:
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import stat
 import threading
 from pathlib import Path
-from typing import NoReturn
+from typing import Callable, NoReturn
 
 import typer
 from rich.console import Console
@@ -128,10 +129,38 @@ def _interruption(exc: BaseException) -> tuple[KeyboardInterrupt | None, bool]:
     return None, False
 
 
+def bad_input_exits_2(command: Callable) -> Callable:
+    """`command` as a callback that exits 2 with one line for a `TrajectoryError` that reaches it
+    (an unusable run: unreadable, malformed, or without the frames asked for) instead of a
+    traceback; every other exception passes."""
+    @functools.wraps(command)
+    def callback(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except ValueError as exc:
+            from nnsph.io.trajectory import TrajectoryError  # h5py: not on every command's path
+
+            if isinstance(exc, TrajectoryError):
+                fail(str(exc))
+            raise
+
+    return callback
+
+
 class App(typer.Typer):
     """A Typer app whose entry point gives every command the exit-code scheme above: SIGTERM
     raises like Ctrl-C, and an interrupted command exits 128 + the signal number, with one line
-    on stderr unless the command said it itself."""
+    on stderr unless the command said it itself. A `TrajectoryError` out of a command exits 2
+    (`bad_input_exits_2`)."""
+
+    def command(self, *args, **kwargs):
+        register = super().command(*args, **kwargs)
+
+        def decorator(f: Callable) -> Callable:
+            register(bad_input_exits_2(f))
+            return f
+
+        return decorator
 
     def __call__(self, *args, **kwargs):
         main = threading.current_thread() is threading.main_thread()

@@ -53,7 +53,29 @@ _CORE_ATTRS = ("scene", "nnsph_version")
 
 
 class TrajectoryError(ValueError):
-    """A trajectory file is missing, unreadable or malformed; the message names file and item."""
+    """A trajectory file is missing, unreadable or malformed; the message names file and item.
+    Every `nnsph` command exits 2 with its message (`nnsph.cli.common.App`)."""
+
+
+class NoFramesError(TrajectoryError):
+    """A trajectory holds no frames, so there is nothing to render or export (a run stopped or
+    killed before its first frame was on disk)."""
+
+
+def no_frames(traj: "Trajectory", what: str) -> NoFramesError:
+    """The `NoFramesError` of a 0-frame `traj`, naming its scene and status and what it cannot give."""
+    status = traj.attrs.get("status", "unknown")
+    return NoFramesError(f"the run of scene {_scene_name(traj)!r} (status {status!r}) holds no frames: nothing to "
+                         f"{what}")
+
+
+def _scene_name(traj: "Trajectory") -> str:
+    import tomllib
+
+    try:
+        return str(tomllib.loads(traj.scene).get("name", "?"))
+    except tomllib.TOMLDecodeError:
+        return "?"
 
 
 def _shape_problem(arrays: dict[str, np.ndarray]) -> str | None:

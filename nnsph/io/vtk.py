@@ -21,7 +21,7 @@ import meshio
 import numpy as np
 
 from nnsph.io.atomic import atomic_path, write_text
-from nnsph.io.trajectory import Trajectory
+from nnsph.io.trajectory import Trajectory, no_frames
 
 SERIES_FILE = "trajectory.pvd"
 
@@ -59,9 +59,12 @@ def series_xml(entries: list[tuple[float, str]]) -> str:
 
 def export_vtk(traj: Trajectory, out_dir: str | os.PathLike, every: int = 1) -> list[Path]:
     """Write frames 0, every, 2 every, ... of `traj` as OUT/frame_KKKKK.vtu and the series
-    OUT/trajectory.pvd; returns the paths, the series file last."""
+    OUT/trajectory.pvd; returns the paths, the series file last. A run without frames raises
+    `NoFramesError` before anything is written."""
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
+    if traj.n_frames == 0:  # an empty .pvd would open in ParaView as if it were a result
+        raise no_frames(traj, "export")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths, entries = [], []
