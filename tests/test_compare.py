@@ -144,3 +144,31 @@ def test_compare_exits_1_after_the_report_when_a_member_failed(scene_file, tmp_p
     assert "failed run, not rated: tiny_dam oracle member 1: CFL check failed" in " ".join(r.output.split())
     res = json.loads((out / "comparison.json").read_text())
     assert len(failed_runs(res)) == 4  # WCSPH's two members and the oracle's
+
+
+def test_ctrl_c_exits_130_with_what_was_kept_and_how_to_resume(scene_file, tmp_path, monkeypatch):
+    import nnsph.eval.compare as cmp
+
+    run_member, calls = cmp.run_member, []
+
+    def interrupted_third(job, *args, **kwargs):  # Ctrl-C while the third member runs
+        calls.append(job)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return run_member(job, *args, **kwargs)
+
+    monkeypatch.setattr(cmp, "run_member", interrupted_third)
+    out = tmp_path / "o"
+    r = _compare(scene_file, out, 4)
+    assert r.exit_code == 130, r.output
+    text = " ".join(r.output.split())
+    assert "interrupted by SIGINT: 2 of 4 member runs finished and kept" in text and "no report written" in text
+    assert "Continue with: nnsph compare --model oracle=oracle" in text and text.endswith("--resume")
+    assert f"--scenes {scene_file} " in text  # the scene as given (a file), not its name
+    assert "Traceback" not in r.output and not (out / "comparison.json").exists()
+    assert len(list((out / "runs").glob("*/*/*/run.json"))) == 2
+    monkeypatch.setattr(cmp, "run_member", run_member)
+    calls.clear()
+    monkeypatch.setattr(cmp, "score_pair", lambda job: (_ for _ in ()).throw(KeyboardInterrupt()))
+    r = _compare(scene_file, out, 4, "--resume")  # interrupted while scoring: every run is kept
+    assert r.exit_code == 130 and "4 of 4 member runs finished" in " ".join(r.output.split()), r.output

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import re
 import shlex
+import signal
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
-from rich.markup import escape
-
-from nnsph.cli.common import EXIT_FAILED, check_out_dir, fail
+from nnsph.cli.common import EXIT_FAILED, check_out_dir, err_console, exit_code, fail
 
 DEFAULT_SCENES = "dam_break,resting_fluid,falling_fluid,block_into_pool,two_columns,dam_break_wide"
 
@@ -63,10 +63,11 @@ def compare_command(
 
     Exits 1 after writing the report when any member run failed, of any model or of WCSPH (a
     failed run is not rated, and a comparison that rates fewer runs than asked is no clean
-    result), naming each failed run; exits 2 before any run for bad input.
+    result), naming each failed run; exits 2 before any run for bad input; exits 130 (143 for
+    SIGTERM) on Ctrl-C with one line: the member runs kept and the command that resumes.
     """
     from nnsph.eval.bars import passes_all
-    from nnsph.eval.compare import compare, failed_runs
+    from nnsph.eval.compare import CompareInterrupted, compare, failed_runs
     from nnsph.eval.ensemble import Nudge, RunMismatch
     from nnsph.pressure.factory import pressure_model
     from nnsph.scene.config import SceneError, load_scene
@@ -99,7 +100,7 @@ def compare_command(
             except ValueError as err:  # ModelFileError, ModelSpecError
                 fail(f"--model {m}={spec} on scene {s}: {err}")
     args = [a for m, spec in models.items() for a in ("--model", f"{m}={spec}")]
-    args += ["--scenes", ",".join(loaded), "--ensemble", str(ensemble), "--out", str(out)]
+    args += ["--scenes", ",".join(sources.values()), "--ensemble", str(ensemble), "--out", str(out)]
     args += (["--frames", str(frames)] if frames else []) + (["--seed", str(seed)] if seed else [])
     args += ["--viscosity", viscosity] if viscosity else []
     command = "nnsph compare " + " ".join(shlex.quote(a) for a in args)
@@ -108,6 +109,11 @@ def compare_command(
                          workers=workers, progress=not quiet, command=command, resume=resume)
     except RunMismatch as err:
         fail(str(err))
+    except CompareInterrupted as exc:  # one line and how to go on, no worker's traceback
+        err_console.print(f"[yellow]interrupted[/yellow] by {signal.Signals(exc.signum).name}: {exc.kept} of "
+                          f"{exc.total} member runs finished and kept in {escape(str(out))}/runs; no report written. "
+                          f"Continue with: {escape(command)} --resume")
+        raise typer.Exit(exit_code(exc.signum)) from None
     t = Table("model", *result["scenes"], title=f"bars passed ({ensemble} members; {escape(result['host'])})")
     for m in models:
         cells = []

@@ -11,6 +11,7 @@ one strip above the other) and the runs under OUT/runs/<scene>/<model>/<k>/.
 from __future__ import annotations
 
 import platform
+import signal
 import time
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from nnsph.eval.bars import BAR_NAMES, bar_cell, passes_all, quality_bars
 from nnsph.eval.ensemble import (
     Nudge,
     RunJob,
+    RunMismatch,
     ensemble_block,
     finished_run,
     floor_pairs_of,
@@ -84,40 +86,61 @@ def compare(models: dict[str, str], scenes: dict[str, Scene], out: Path, ensembl
     if resume:
         for job in jobs.values():
             finished_run(job)  # RunMismatch here, not in a worker
-    with Workers(workers) as pool:
-        done = dict(pool.map(run_member, jobs.values(), f"runs ({len(jobs)})", progress))
-        info = {key: done[job] for key, job in jobs.items()}
-        direction = {s: flow_direction(read_trajectory(run_dir(out, s, REFERENCE, 0))) for s in scenes}
-        pair_jobs = {(s, name, k): pair_job(tomls[s], info[s, REFERENCE, k], info[s, name, k], direction[s])
-                     for s in scenes for name in models for k in range(K)}
-        floor_jobs = {(s, i, j): pair_job(tomls[s], info[s, REFERENCE, i], info[s, REFERENCE, j], direction[s])
-                      for s in scenes for i, j in floor_pairs_of(K)}
-        all_pairs = list(pair_jobs.values()) + list(floor_jobs.values())
-        scored = dict(pool.map(score_pair, all_pairs, f"scores ({len(all_pairs)})", progress))
-    results = {}
-    for s in scenes:
-        ref = [info[s, REFERENCE, k] for k in range(K)]
-        floors = [scored[job] for (sc, _, _), job in floor_jobs.items() if sc == s]
-        entry = {"reference": {k: spread([r["metrics"].get(k) for r in ref]) for k in RUN_METRICS},
-                 "reference_status": [r["status"] for r in ref],
-                 "noise_floor": {k: spread([f["pair"][k] for f in floors])["median"] for k in PAIR_METRICS},
-                 "models": {}}
-        for name in models:
-            mine = [info[s, name, k] for k in range(K)]
-            block = ensemble_block(ref, mine, [scored[pair_jobs[s, name, k]] for k in range(K)], floors, nudge)
-            bars = quality_bars(block)
-            entry["models"][name] = {"solver": mine[0]["solver"], "source": mine[0]["source"],
-                                     "steps_per_s": spread([r["steps_per_s"] for r in mine]),
-                                     "ensemble": block, "bars": bars, "passes_all": passes_all(bars)}
-        results[s] = entry
-    result = {"command": command, "host": host_cpu(), "nnsph_version": nnsph.__version__, "members": K,
-              "frames": frames, "nudge": nudge.record(K), "scenes": list(scenes), "models": dict(models),
-              "results": results, "seconds": time.perf_counter() - t0}
-    figures = [write_strips(out, s, list(solvers)) for s in scenes]
-    result["figures"] = [p.name for p in figures]
-    write_json(out / "comparison.json", result)
-    write_text(out / "comparison.md", comparison_markdown(result))
-    return result
+    try:
+        with Workers(workers) as pool:
+            done = dict(pool.map(run_member, jobs.values(), f"runs ({len(jobs)})", progress))
+            info = {key: done[job] for key, job in jobs.items()}
+            direction = {s: flow_direction(read_trajectory(run_dir(out, s, REFERENCE, 0))) for s in scenes}
+            pair_jobs = {(s, name, k): pair_job(tomls[s], info[s, REFERENCE, k], info[s, name, k], direction[s])
+                         for s in scenes for name in models for k in range(K)}
+            floor_jobs = {(s, i, j): pair_job(tomls[s], info[s, REFERENCE, i], info[s, REFERENCE, j], direction[s])
+                          for s in scenes for i, j in floor_pairs_of(K)}
+            all_pairs = list(pair_jobs.values()) + list(floor_jobs.values())
+            scored = dict(pool.map(score_pair, all_pairs, f"scores ({len(all_pairs)})", progress))
+        results = {}
+        for s in scenes:
+            ref = [info[s, REFERENCE, k] for k in range(K)]
+            floors = [scored[job] for (sc, _, _), job in floor_jobs.items() if sc == s]
+            entry = {"reference": {k: spread([r["metrics"].get(k) for r in ref]) for k in RUN_METRICS},
+                     "reference_status": [r["status"] for r in ref],
+                     "noise_floor": {k: spread([f["pair"][k] for f in floors])["median"] for k in PAIR_METRICS},
+                     "models": {}}
+            for name in models:
+                mine = [info[s, name, k] for k in range(K)]
+                block = ensemble_block(ref, mine, [scored[pair_jobs[s, name, k]] for k in range(K)], floors, nudge)
+                bars = quality_bars(block)
+                entry["models"][name] = {"solver": mine[0]["solver"], "source": mine[0]["source"],
+                                         "steps_per_s": spread([r["steps_per_s"] for r in mine]),
+                                         "ensemble": block, "bars": bars, "passes_all": passes_all(bars)}
+            results[s] = entry
+        result = {"command": command, "host": host_cpu(), "nnsph_version": nnsph.__version__, "members": K,
+                  "frames": frames, "nudge": nudge.record(K), "scenes": list(scenes), "models": dict(models),
+                  "results": results, "seconds": time.perf_counter() - t0}
+        figures = [write_strips(out, s, list(solvers)) for s in scenes]
+        result["figures"] = [p.name for p in figures]
+        write_json(out / "comparison.json", result)
+        write_text(out / "comparison.md", comparison_markdown(result))
+        return result
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM as `nnsph.cli.common.Terminated`
+        kept = sum(_reusable(job) for job in jobs.values())
+        raise CompareInterrupted(kept, len(jobs), getattr(exc, "signum", signal.SIGINT)) from None
+
+
+class CompareInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped a comparison: `.kept` of its `.total` member runs are finished
+    in OUT/runs (a `--resume` reuses them), `.signum` the signal, so a CLI can exit 128 + signum."""
+
+    def __init__(self, kept: int, total: int, signum: int):
+        self.kept, self.total, self.signum = kept, total, signum
+        super().__init__(f"interrupted by {signal.Signals(signum).name}: {kept} of {total} member run(s) finished")
+
+
+def _reusable(job: RunJob) -> bool:
+    """Whether job.out_dir holds a finished run that a resume of the same job would reuse."""
+    try:
+        return finished_run(job) is not None
+    except RunMismatch:
+        return False
 
 
 def failed_runs(result: dict) -> list[str]:
