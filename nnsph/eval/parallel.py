@@ -70,13 +70,6 @@ class Workers:
                 yield futures[fut], result
 
 
-def run_parallel(fn: Callable[[Any], Any], jobs: Iterable[Any], workers: int | None = None,
-                 label: str = "jobs", progress: bool = False) -> Iterator[tuple[Any, Any]]:
-    """One round of `Workers.map` in a pool of its own."""
-    with Workers(workers) as pool:
-        yield from pool.map(fn, jobs, label, progress)
-
-
 def _single_threaded(fn: Callable[[Any], Any], job: Any) -> Any:
     """fn(job) in a worker, with one Numba thread (thread-local, so set in the task's thread)
     and one torch thread: the pool already runs one job per core."""

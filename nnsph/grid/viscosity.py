@@ -278,11 +278,6 @@ class GridViscosity:
             with timers.section("viscosity_interpolation"):
                 interpolate_acceleration(self.acc, self.u, self.relax, self.dx, x, v, a_out)
 
-    def stability_number(self, dt: float) -> float:
-        """dt nu / h^2: explicit diffusion is stable for <= 1/4 (a cell's rate is at most 8 nu / h^2),
-        and the sub-cell damping for dt relax < 2."""
-        return dt * self.k
-
 
 def shear_decay_rate(nu: float, width: float) -> float:
     """Decay rate nu (pi / width)^2 [1 / s] of the first mode u_x = U sin(pi y / width) of a
