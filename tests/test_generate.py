@@ -192,3 +192,23 @@ def test_position_noise_records_disturbed_states_consistently():
         from nnsph.data.generate import GenerateConfig
 
         GenerateConfig.model_validate({"source": [{"scene": "dam_break"}], "position_noise": 0.9})
+
+
+def test_the_generation_config_is_its_own_module_and_generate_still_offers_it(tmp_path):
+    """nnsph.data.config holds the config schema and loading; the old import path still works and
+    the config still refuses what it refused (the generation module stays under 450 lines)."""
+    from pathlib import Path
+
+    import nnsph.data.config as config
+    import nnsph.data.generate as generate
+
+    for name in ("GenerateConfig", "GenerateConfigError", "Source", "Augment", "Split", "load_config",
+                 "bundled_configs"):
+        assert getattr(generate, name) is getattr(config, name), name
+    assert len(Path(generate.__file__).read_text().splitlines()) < 450
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[source]]\nscene = "dam_break"\n[augment]\nrotations = [45]\n')
+    with pytest.raises(config.GenerateConfigError, match="rotations"):
+        config.load_config(bad)
+    cfg, path = config.load_config("thesis_model1")
+    assert cfg.name == "thesis_model1" and path.name == "thesis_model1.toml"
