@@ -123,8 +123,17 @@ def cnn_model(frames_dir, tmp_path_factory):
     res = train_cnn(frames_dir, out, CNNConfig(epochs=3, batch_size=4, width=4, levels=2), show_progress=False,
                     threads=1)
     assert len(res.history) == 3 and all(np.isfinite(h["train_cost"]) for h in res.history)
-    assert res.history[-1]["train_force"] < res.history[0]["train_force"] * 1.5
     return out
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_training_lowers_the_cost(frames_dir, tmp_path, seed):
+    """Ten epochs (width 8, learning rate 5e-3) lower the training cost of epoch 1 by 12-28% over
+    seeds 0-5 (measured: last / first 0.716, 0.791, 0.830, 0.836, 0.813, 0.883): at least 7% here.
+    The test cost does not follow on 24 frames of one scene (it rises for most seeds): memorising."""
+    cfg = CNNConfig(epochs=10, batch_size=4, width=8, levels=2, learning_rate=5e-3, seed=seed)
+    history = train_cnn(frames_dir, tmp_path / "m", cfg, show_progress=False, threads=1).history
+    assert history[-1]["train_cost"] <= 0.93 * history[0]["train_cost"], [h["train_cost"] for h in history]
 
 
 def test_cnn_model_file_and_simulation(cnn_model):

@@ -8,7 +8,6 @@ import re
 import shutil
 
 import pytest
-from test_neural import one_thread, tiny_scene  # noqa: F401 (autouse fixture)
 from typer.testing import CliRunner
 
 from nnsph.cli.main import app
@@ -17,13 +16,7 @@ from nnsph.io.trajectory import read_trajectory
 from nnsph.scene.config import load_scene, scene_to_toml
 
 runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def scene_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "tiny.toml"
-    path.write_text(scene_to_toml(tiny_scene()))
-    return path
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _compare(scene_file, out, frames, *extra):

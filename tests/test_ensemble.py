@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from test_neural import one_thread, tiny_scene  # noqa: F401 (autouse fixture)
+from conftest import tiny_scene
 from typer.testing import CliRunner
 
 from nnsph.cli.main import app
@@ -16,17 +16,10 @@ from nnsph.eval.metrics import PAIR_METRICS, RUN_METRICS, chamfer
 from nnsph.eval.runs import evaluate, member_dirs
 from nnsph.io.trajectory import read_trajectory
 from nnsph.pressure.oracle import OraclePressure
-from nnsph.scene.config import scene_to_toml
 from nnsph.scene.seeding import initial_fluid
 
 runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def scene_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "tiny.toml"
-    path.write_text(scene_to_toml(tiny_scene()))
-    return path
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_nudge_is_seeded_small_and_spares_member_0():

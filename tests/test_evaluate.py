@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from test_neural import TINY_SCENE, build_tiny_model, one_thread, tiny_scene  # noqa: F401 (autouse fixture)
+from conftest import TINY_SCENE, build_tiny_model, tiny_scene
 from typer.testing import CliRunner
 
 from nnsph.cli.main import app
@@ -13,9 +13,10 @@ from nnsph.eval.bench import NEURAL_OPS, WCSPH_OPS, bench, run_steps
 from nnsph.eval.runs import evaluate
 from nnsph.pressure.base import PressureModel
 from nnsph.pressure.factory import pressure_model
-from nnsph.scene.config import scene_from_dict, scene_to_toml
+from nnsph.scene.config import scene_from_dict
 
 runner = CliRunner()
+pytestmark = pytest.mark.usefixtures("one_thread")
 ORACLE_MSE20_BAR = 1e-9  # cells^2 over the tiny dam's first 3 frames
 RUN_KEYS = {"n_frames", "status", "density_error_mean", "density_error_max", "rest_speed", "ejected_fraction",
             "impact_frame", "in_solids", "escaped"}
@@ -26,13 +27,6 @@ SERIES_KEYS = {"times", "density_error_mean", "density_error_max", "kinetic_ener
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory):
     return build_tiny_model(tmp_path_factory.mktemp("tiny"), frames=15, epochs=8)
-
-
-@pytest.fixture(scope="module")
-def scene_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "tiny.toml"
-    path.write_text(scene_to_toml(tiny_scene()))
-    return path
 
 
 def test_evaluate_writes_metrics_plots_video_and_runs(model_dir, tmp_path):
@@ -135,17 +129,16 @@ def test_bench_table_and_json(model_dir, tmp_path):
     res = bench(tiny_scene(model_viscosity="sph"), model_dir, steps=5, warmup=2, threads=1)
     assert set(res["wcsph"]) == {label for label, _ in WCSPH_OPS} | {"overall"}
     assert set(res["neural"]) == {label for label, _ in NEURAL_OPS} | {"overall"}
-    assert all(v > 0 for v in res["wcsph"].values()) and all(v > 0 for v in res["neural"].values())
-    assert res["ratio"] == pytest.approx(res["neural"]["overall"] / res["wcsph"]["overall"])
+    rows = {k: {op: ms for op, ms in res[k].items() if op != "overall"} for k in ("wcsph", "neural")}
+    # a row whose section the step never enters would read 0.0 (bench's default): every row is timed
+    assert min(min(r.values()) for r in rows.values()) > 0
+    assert res["ops_sum"] == pytest.approx({k: sum(r.values()) for k, r in rows.items()}, rel=1e-12)
+    assert res["ratio"] == pytest.approx(res["neural"]["overall"] / res["wcsph"]["overall"], rel=1e-12)
     assert res["shared"]["neural"]["viscosity"] > 0 and res["shared"]["neural"]["neighbours_for_viscosity"] > 0
     ws = res["whole_step"]
-    assert ws["viscosity"] == "sph" and ws["wcsph"] > 0 and ws["neural"] > 0
-    assert ws["ratio"] == pytest.approx(ws["neural"] / ws["wcsph"])
+    assert ws["viscosity"] == "sph" and ws["ratio"] == pytest.approx(ws["neural"] / ws["wcsph"], rel=1e-12)
     assert res["steps"] == {"wcsph": 5, "neural": 5} and res["active_cells_mean"] > 0
     assert res["window"] == f"steps 2-7 of {run_steps(tiny_scene())}"
-    # rows timed one by one; overall by one timer around the call, in other runs: close, not equal
-    assert res["ops_sum"]["neural"] > 0 and res["ops_sum"]["wcsph"] > 0
-    assert res["neural"]["overall"] != res["ops_sum"]["neural"]
     r = runner.invoke(app, ["bench", "dam_break", "--model", str(model_dir), "--steps", "3", "--warmup", "1",
                             "--set", "physics.model_viscosity=grid", "--json", str(tmp_path / "b.json")])
     assert r.exit_code == 0, r.output
@@ -153,6 +146,10 @@ def test_bench_table_and_json(model_dir, tmp_path):
         assert text in r.output, text
     saved = json.loads((tmp_path / "b.json").read_text())
     assert saved["scene"] == "dam_break" and saved["thesis"]["wcsph"]["overall"] == 3.7342
+    # the ratios printed are the recorded times' ratios
+    text = " ".join(r.output.split())
+    assert f"= {saved['neural']['overall'] / saved['wcsph']['overall']:.2f}x (thesis 3.98x)" in text
+    assert f"= {saved['whole_step']['neural'] / saved['whole_step']['wcsph']:.2f}x" in text
 
 
 def test_bench_defaults_to_the_whole_run(model_dir):

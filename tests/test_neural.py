@@ -1,11 +1,10 @@
 """Neural pressure force: oracle round trip, bias removal, collisions, fused MLP, short runs."""
 
-from pathlib import Path
-
 import numba
 import numpy as np
 import pytest
 import torch
+from conftest import build_tiny_model, tiny_scene
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -18,50 +17,11 @@ from nnsph.pressure.oracle import OraclePressure
 from nnsph.models.mlp import MLP, xavier_init_
 from nnsph.models.modelfile import ModelFileError, ModelSpecError, load_model
 from nnsph.run import simulate
-from nnsph.scene.config import scene_from_dict, scene_to_toml
 from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.simulation import make_simulation
 from nnsph.sph.params import SPHParams
 
-# A 24 x 24 dam break with an obstacle: ~100 fluid particles, fast to simulate and to learn.
-TINY_SCENE = {"name": "tiny_dam", "domain": {"cells": [24, 24], "wall": 1},
-              "fluid": [{"min": [15, 1], "max": [23, 13]}], "obstacle": [{"min": [8, 1], "max": [10, 4]}],
-              "physics": {"sound_speed": 120.0}, "time": {"frames": 40}}
-
-
-def tiny_scene(**physics):
-    d = {**TINY_SCENE, "physics": {**TINY_SCENE["physics"], **physics}}
-    return scene_from_dict(d)
-
-
-def build_tiny_model(root: Path, frames: int = 25, epochs: int = 15) -> Path:
-    """Generate a small dataset from the tiny scene and train a thesis-architecture network on
-    it (a few seconds); returns the model folder."""
-    from nnsph.data.generate import GenerateConfig, Source, generate
-    from nnsph.train.mlp import TrainConfig, train
-
-    root.mkdir(parents=True, exist_ok=True)
-    (root / "tiny.toml").write_text(scene_to_toml(tiny_scene()))
-    cfg = GenerateConfig(source=[Source(scene=str(root / "tiny.toml"))], frames=frames)
-    generate(cfg, root / "ds", workers=0, progress=False)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny matmuls: one thread is faster on a shared machine
-    try:
-        train(root / "ds", root / "model", TrainConfig(epochs=epochs, batch_size=64, seed=0),
-              show_progress=False, tensorboard=False)
-    finally:
-        torch.set_num_threads(threads)
-    return root / "model"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    # ~100 particles: a second thread costs more than it saves, and on a busy 2-core machine
-    # every parallel region would wait for it.
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
