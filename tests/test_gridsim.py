@@ -311,7 +311,7 @@ def test_a_nan_network_output_stops_the_run(tmp_path, monkeypatch):
     NaN as a zero velocity and freeze the fluid with status ok."""
     net = _net(seed=1)
     scene = load_scene("dam_break")
-    model = build_solver(scene, _model_dir(tmp_path, net))
+    model = build_solver(scene, f"{_model_dir(tmp_path, net)}:engine=torch")
     monkeypatch.setattr(model.step.net, "forward", lambda z: torch.full((1, 8) + z.shape[2:], float("nan")))
     res = simulate(scene, model, frames=5, progress=False)
     assert not res.ok and "network output check failed at learned step 1" in res.status
@@ -449,3 +449,25 @@ def test_corrupt_foreign_and_poisoned_gridnet_files_are_refused(tmp_path, damage
     r = CliRunner().invoke(app, ["simulate", "dam_break", "--solver", str(tmp_path / "bad"), "--quiet",
                                  "--out", str(tmp_path / "run")])
     assert r.exit_code == 2 and "Traceback" not in r.output
+
+
+def test_the_onnx_engine_agrees_with_torch():
+    """ONNX Runtime runs the same float32 network: one forward pass agrees with torch to 1e-6 of
+    the output's scale, and a 10-frame dam break to 1e-5 cells (float32 rounding, amplified
+    by the flow)."""
+    from nnsph.models.inference import onnx_forward
+
+    pytest.importorskip("onnxruntime")
+    net = _net(seed=4)
+    net.freeze()
+    z = torch.randn(1, 6, 40, 24)
+    with torch.no_grad():
+        ref = net(z).numpy()
+    out = onnx_forward(net, 6)(z.numpy())
+    assert np.abs(out - ref).max() <= 1e-6 * np.abs(ref).max()
+    scene = load_scene("dam_break")
+    a = simulate(scene, build_solver(scene, "gridsim:engine=torch"), frames=10, progress=False).trajectory
+    b = simulate(scene, build_solver(scene, "gridsim:engine=onnx"), frames=10, progress=False).trajectory
+    assert 0 < np.abs(a.positions - b.positions).max() < 1e-5
+    with pytest.raises(ValueError, match="engine"):
+        build_solver(scene, "gridsim:engine=tpu")

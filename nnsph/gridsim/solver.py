@@ -17,6 +17,7 @@ import torch
 from nnsph.gridsim.particles import max_speed
 from nnsph.gridsim.spec import RUNTIME_OPTIONS, GridSimSpec, check_scene
 from nnsph.gridsim.step import LearnedStep
+from nnsph.models.inference import onnx_available
 from nnsph.models.modelfile import LoadedModel
 from nnsph.scene.config import Scene
 from nnsph.scene.seeding import initial_fluid
@@ -27,7 +28,7 @@ from nnsph.util.timers import Timers
 
 GRIDSIM = "gridsim"
 BLOW_UP_FACTOR = 5.0  # a speed above 5x the free fall over the domain height is a blown-up run
-OPTIONS = (*RUNTIME_OPTIONS, "other_gravity")
+OPTIONS = (*RUNTIME_OPTIONS, "other_gravity", "engine")
 
 
 def speed_limit(scene: Scene, v0: np.ndarray) -> float:
@@ -41,8 +42,10 @@ def speed_limit(scene: Scene, v0: np.ndarray) -> float:
 class GridSimSolver(Solver):
     """A trained gridsim model (`LoadedModel` of kind "gridnet") fitted to `scene`
     (`ModelSpecError` if it does not fit). options: run-time spec changes for ablations
-    (`RUNTIME_OPTIONS`: flip, cfl, corrector_iterations, ...) and ``other_gravity`` (run a
-    scene whose gravity differs from the training gravity), each recorded in ``notes``."""
+    (`RUNTIME_OPTIONS`: flip, cfl, corrector_iterations, ...), ``other_gravity`` (run a
+    scene whose gravity differs from the training gravity), each recorded in ``notes``, and
+    ``engine`` ("onnx", the default where ONNX Runtime is installed, or "torch": the network's
+    forward pass, `nnsph.gridsim.step`)."""
 
     name = GRIDSIM
 
@@ -54,6 +57,7 @@ class GridSimSolver(Solver):
         if bad:
             raise ValueError(f"gridsim: unknown option(s) {', '.join(bad)}; options: {', '.join(OPTIONS)}")
         other_gravity = options.pop("other_gravity", False)
+        engine = options.pop("engine", "onnx" if onnx_available() else "torch")
         if not isinstance(other_gravity, bool):
             raise ValueError(f"gridsim: other_gravity must be true or false, got {other_gravity!r}")
         spec = GridSimSpec.from_model(loaded)
@@ -72,7 +76,8 @@ class GridSimSolver(Solver):
         n = self.n_fluid = len(self.x)
         self.boundary = boundary_particles(scene.solid_mask(), scene.dx)
         self.dt = spec.step_seconds
-        self.step = LearnedStep(spec, loaded.net, scene.solid_mask(), scene.g, n)
+        self.step = LearnedStep(spec, loaded.net, scene.solid_mask(), scene.g, n, engine)
+        self.engine = engine
         self.v_limit = speed_limit(scene, self.V)
         self.dx = scene.dx
         self.steps = self.n_clipped = 0
