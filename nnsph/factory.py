@@ -58,12 +58,12 @@ def _value(text: str):
 
 
 def parse_spec(spec: str | Path) -> tuple[str, dict]:
-    """(name or path, options) of a solver spec ``NAME[:key=value,...]``; an existing path is
-    taken whole."""
+    """(name or path, options) of a solver spec ``NAME[:key=value,...]``. A solver name wins
+    over a folder of the same name; an existing path is taken whole (it may hold a ':')."""
     text = str(spec).strip()
     if not text:
         raise SolverSpecError("empty solver spec; solvers: " + ", ".join(SOLVERS) + ", or a model folder")
-    if Path(text).exists():
+    if text.partition(":")[0].strip() not in SOLVERS and Path(text).exists():
         return text, {}
     name, sep, rest = text.partition(":")
     options = {}

@@ -28,6 +28,7 @@ from nnsph.pressure.base import PressureModel
 from nnsph.simulation import ParticleSolver
 from nnsph.solver import Frame, Solver, SolverError
 from nnsph.sph.params import SPHParams
+from nnsph.util.checks import all_zero, non_finite_rows, same_values
 from nnsph.util.timers import Timers
 
 OK, INTERRUPTED = "ok", "interrupted"  # run statuses; a failed run's status is its diagnostic
@@ -148,19 +149,18 @@ class FrameChecks:
         self.near_solid = near[1:-1, 1:-1]
 
     def __call__(self, k: int, t: float, fr: Frame, step: int) -> None:
-        where = f"at frame {k} (t = {t:.4f} s, step {step})"
         for name, a in zip(self.FIELDS, (fr.x, fr.v, fr.f, fr.rho, fr.p)):
-            if not np.isfinite(a).all():
-                bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
-                first = int(np.flatnonzero(bad)[0])
-                raise SolverError(f"NaN check failed {where}: non-finite {name} ({a[first]}) at particle {first}, "
-                                  f"{int(bad.sum())} particle(s) in all", step, "nan")
+            n_bad, first = non_finite_rows(a.reshape(len(a), -1))
+            if n_bad:
+                raise SolverError(f"NaN check failed at frame {k} (t = {t:.4f} s, step {step}): non-finite {name} "
+                                  f"({a[first]}) at particle {first}, {n_bad} particle(s) in all", step, "nan")
+        where = f"at frame {k} (t = {t:.4f} s, step {step})"
         if self.gravity and len(fr.x):
-            if k > 0 and not fr.v.any() and np.array_equal(fr.x, self.x_prev):
+            if k > 0 and all_zero(fr.v) and same_values(fr.x, self.x_prev):
                 raise SolverError(f"frozen-fluid check failed {where}: every fluid velocity is exactly 0 and no "
                                   "particle moved over the frame while gravity acts (a broken model or state)",
                                   step, "frozen")
-            if k > 0 and self.reports_force and not fr.f.any() and self._touches_wall(fr.x):
+            if k > 0 and self.reports_force and all_zero(fr.f) and self._touches_wall(fr.x):
                 raise SolverError(f"zero-force check failed {where}: the pressure force is exactly 0 on every "
                                   "fluid particle while gravity acts and the fluid touches a wall (a saturated or "
                                   "broken pressure model)", step, "zero-force")
