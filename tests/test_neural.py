@@ -1,67 +1,28 @@
 """Neural pressure force: oracle round trip, bias removal, collisions, fused MLP, short runs."""
 
-from pathlib import Path
-
 import numba
 import numpy as np
 import pytest
 import torch
+from conftest import build_tiny_model, tiny_scene
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from nnsph.grid.features import GridWorkspace, active_cells, cell_features_at, flag_grid
 from nnsph.models.mlp_fused import FusedMLP, TorchMLP
-from nnsph.pressure.factory import bundled_model_path, pressure_model
+from nnsph.models.modelfile import bundled_model_path
+from nnsph.pressure.factory import pressure_model
 from nnsph.pressure.mlp import NeuralPressure, active_cells_separable, debias_to_grid
 from nnsph.pressure.oracle import OraclePressure
 from nnsph.models.mlp import MLP, xavier_init_
 from nnsph.models.modelfile import ModelFileError, ModelSpecError, load_model
 from nnsph.run import simulate
-from nnsph.scene.config import scene_from_dict, scene_to_toml
 from nnsph.pressure.wcsph import WCSPHPressure
 from nnsph.simulation import make_simulation
 from nnsph.sph.params import SPHParams
 
-# A 24 x 24 dam break with an obstacle: ~100 fluid particles, fast to simulate and to learn.
-TINY_SCENE = {"name": "tiny_dam", "domain": {"cells": [24, 24], "wall": 1},
-              "fluid": [{"min": [15, 1], "max": [23, 13]}], "obstacle": [{"min": [8, 1], "max": [10, 4]}],
-              "physics": {"sound_speed": 120.0}, "time": {"frames": 40}}
-
-
-def tiny_scene(**physics):
-    d = {**TINY_SCENE, "physics": {**TINY_SCENE["physics"], **physics}}
-    return scene_from_dict(d)
-
-
-def build_tiny_model(root: Path, frames: int = 25, epochs: int = 15) -> Path:
-    """Generate a small dataset from the tiny scene and train a thesis-architecture network on
-    it (a few seconds); returns the model folder."""
-    from nnsph.data.generate import GenerateConfig, Source, generate
-    from nnsph.train.mlp import TrainConfig, train
-
-    root.mkdir(parents=True, exist_ok=True)
-    (root / "tiny.toml").write_text(scene_to_toml(tiny_scene()))
-    cfg = GenerateConfig(source=[Source(scene=str(root / "tiny.toml"))], frames=frames)
-    generate(cfg, root / "ds", workers=0, progress=False)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny matmuls: one thread is faster on a shared machine
-    try:
-        train(root / "ds", root / "model", TrainConfig(epochs=epochs, batch_size=64, seed=0),
-              show_progress=False, tensorboard=False)
-    finally:
-        torch.set_num_threads(threads)
-    return root / "model"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    # ~100 particles: a second thread costs more than it saves, and on a busy 2-core machine
-    # every parallel region would wait for it.
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
@@ -241,7 +202,7 @@ def test_fused_step_equals_the_per_operation_path(model_dir, moved_state):
         runs[label] = (sim, nm)
     (a, na), (b, nb) = runs["fused"], runs["staged"]
     assert "prediction" in b.timers.total and not a.timers.total  # the staged run did time its operations
-    assert na.calls == nb.calls == 15 and na.active_total == nb.active_total > 0
+    assert na.calls == nb.calls == 15 and na.n_active_total == nb.n_active_total > 0
     for name in ("x", "v", "rho", "p", "f_p"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert np.array_equal(na.ws.f_grid, nb.ws.f_grid) and np.array_equal(na.ws.p_grid, nb.ws.p_grid)
@@ -326,27 +287,34 @@ def test_model_that_does_not_fit_the_scene_is_refused(model_dir):
 
 def test_no_bundled_model_is_a_clear_error(tmp_path, monkeypatch):
     import nnsph.pressure.factory as neural_pressure
+    from nnsph.factory import build_solver
 
-    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda name="gridsim": tmp_path / "none" / "model.pt")
-    for spec in (None, "thesis", "gridsim"):
-        with pytest.raises(ModelFileError, match="--model"):
+    monkeypatch.setattr(neural_pressure, "bundled_model_path", lambda name: tmp_path / "none" / "model.pt")
+    for spec in (None, "thesis"):
+        with pytest.raises(ModelFileError, match="no bundled model"):
             pressure_model(tiny_scene(), spec)
+    for spec in ("thesis", "gridsim"):
+        with pytest.raises(ModelFileError, match="no bundled model"):
+            build_solver(tiny_scene(), spec)
 
 
 def test_bundled_models_load_and_fit_every_bundled_scene():
-    """The default (no --model) is thesis model 3; "gridsim" is the bundled learned grid simulator."""
-    from nnsph.gridsim.stepper import GridSimModel
+    """The default pressure model (--solver neural without --model) is thesis model 3;
+    "gridsim" is the bundled learned grid simulator, a solver of its own."""
+    from nnsph.factory import build_solver
+    from nnsph.gridsim.solver import GridSimSolver
     from nnsph.pressure.mlp import NeuralPressure
     from nnsph.scene.config import bundled_scenes, load_scene
 
     assert bundled_model_path("thesis").is_file() and bundled_model_path("gridsim").is_file()
-    assert bundled_model_path() == bundled_model_path("thesis")
     for name in ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two_columns", "dam_break_wide"):
         assert name in bundled_scenes()
         scene = load_scene(name)
         assert isinstance(pressure_model(scene, None), NeuralPressure)
-        assert isinstance(pressure_model(scene, "gridsim"), GridSimModel)
-        assert isinstance(pressure_model(scene, "thesis"), NeuralPressure)
+        assert isinstance(build_solver(scene, "gridsim"), GridSimSolver)
+        assert isinstance(build_solver(scene, "thesis").pressure_model, NeuralPressure)
+    with pytest.raises(ModelFileError, match="learned grid simulator is a solver"):
+        pressure_model(load_scene("dam_break"), "gridsim")
     with pytest.raises(ValueError, match="bundled: thesis, gridsim"):
         bundled_model_path("model3")
 

@@ -60,7 +60,7 @@ class PressureModel:
     def __init__(self, source: str | None = None, notes: list[str] | None = None):
         self.source = source or self.name
         self.notes: list[str] = list(notes or [])
-        self.active_total = 0  # cells evaluated, summed over calls
+        self.n_active_total = 0  # cells evaluated, summed over calls
         self.calls = 0
 
     def __call__(self, x: np.ndarray, v: np.ndarray, P: SPHParams, out: Forces,
@@ -69,20 +69,4 @@ class PressureModel:
 
     @property
     def cells_per_call(self) -> float | None:
-        return self.active_total / self.calls if self.calls else None
-
-
-class FrameModel(PressureModel):
-    """A model that replaces the whole time step, not only the pressure force: it advances the
-    fluid a frame at a time (e.g. the learned grid simulator, `nnsph.gridsim.stepper`).
-
-    `nnsph.run.simulate` hands such a model the whole run: ``run_frames(scene, frames=...,
-    progress=..., timers=..., solver_name=..., out_dir=..., initial=..., threads=...)`` returns
-    a `nnsph.run.RunResult` with the trajectory in the same format and at the same frame times
-    as a WCSPH run. It is never called per step (``__call__`` stays unimplemented).
-    """
-
-    name = "frame_model"
-
-    def run_frames(self, scene, **options):
-        raise NotImplementedError
+        return self.n_active_total / self.calls if self.calls else None
