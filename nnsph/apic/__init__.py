@@ -2,9 +2,11 @@
 
 Modules by concept: `mac` (the staggered grid, cell and face flags), `transfer` (APIC / FLIP /
 PIC particle <-> grid transfers), `viscosity` (WCSPH's viscosity on the grid), `projection`
-(the pressure Poisson solve, MIC(0)-PCG), `volume` (the density-error correction), `clumping`
-(the anti-clumping pass), `advection` (grid -> particles, particle motion, walls), `step` (one
-sub-step and one frame), `solver` (the `nnsph.solver.Solver`). Everything is float64; kernels
+(the pressure Poisson solve, MIC(0)-PCG), `multigrid` (multigrid-preconditioned CG for large
+grids), `volume` (the density-error correction), `clumping` (the anti-clumping pass),
+`advection` (grid -> particles, particle motion, walls), `step` (one sub-step and one frame),
+`solver` (the `nnsph.solver.Solver`), `record` (a plain frame loop into a Trajectory). docs/apic.md
+describes the method, its sources and its measured quality and speed. Everything is float64; kernels
 are Numba functions of arrays.
 """
 
