@@ -22,10 +22,10 @@ from numba import njit, prange
 
 from nnsph.apic import FASTMATH
 from nnsph.apic.mac import AIR, FLUID, SOLID
-from nnsph.apic.projection import PARALLEL_CELLS, _apply_A_par, _dot, _dot_par, _search_par, _update, \
+from nnsph.apic.pcg import PARALLEL_CELLS, _apply_A_par, _dot, _dot_par, _search_par, _update, \
     _update_par, apply_A
 
-SWEEPS, COARSE_SWEEPS, MIN_CELLS = 1, 5, 4
+SWEEPS, COARSE_SWEEPS, MIN_CELLS = 2, 10, 4
 
 
 class Hierarchy:
