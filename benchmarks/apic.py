@@ -93,8 +93,8 @@ def linear_solvers(scene, frames: int, repeats: int = 5) -> dict:
     out["mic0_pcg"] = {"ms": ms, "iterations": int(it), "rel_error_vs_spsolve": err(ws.qc[:m])}
     H = multigrid.Hierarchy(*ws.shape)
     ms, (it, res) = best(lambda: multigrid.mgpcg(ws.flags, m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz,
-                                                 ws.s, ws.tmp, H.shape, H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r,
-                                                 1e-8, 5000, False))
+                                                 ws.s, ws.tmp, H.shape, H.off, H.box, H.flags, H.diag, H.inv, H.x,
+                                                 H.b, H.r, 1e-8, 5000, False))
     out["multigrid_pcg"] = {"ms": ms, "iterations": int(it), "rel_error_vs_spsolve": err(ws.qc[:m])}
     ms, q = best(lambda: spla.spsolve(A.tocsc(), b))
     out["scipy_spsolve"] = {"ms": ms}

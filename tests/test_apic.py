@@ -148,7 +148,7 @@ def test_pcg_solvers_agree_with_spsolve():
     assert np.abs(ws.qc[:m] - q).max() <= 1e-8 * np.abs(q).max()
     H = multigrid.Hierarchy(*ws.shape)  # and the multigrid-preconditioned CG (the solver from 6000 fluid cells)
     it, res = multigrid.mgpcg(ws.flags, m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz, ws.s, ws.tmp, H.shape,
-                              H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r, 1e-13, 500, False)
+                              H.off, H.box, H.flags, H.diag, H.inv, H.x, H.b, H.r, 1e-13, 500, False)
     assert 0 < it < 30 and res <= 1e-13
     assert np.abs(ws.qc[:m] - q).max() <= 1e-8 * np.abs(q).max()
 

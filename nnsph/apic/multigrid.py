@@ -42,6 +42,7 @@ class Hierarchy:
         self.off = np.concatenate([[0], np.cumsum([(a + 2) * (b + 2) for a, b in shapes])]).astype(np.int64)
         n = int(self.off[-1])
         self.flags, self.diag, self.inv = np.zeros(n, np.int8), np.zeros(n), np.zeros(n)
+        self.box = np.zeros((len(shapes), 4), np.int64)  # each level's fluid box (i0, i1, j0, j1)
         self.x, self.b, self.r = np.zeros(n), np.zeros(n), np.zeros(n)
 
 
@@ -52,9 +53,10 @@ def _at(o, ny, i, j):
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def build(flags0, m, cells, diag0, shape, off, flags, diag, inv):
+def build(flags0, m, cells, diag0, shape, off, box, flags, diag, inv):
     """Level 0 from the grid flags and the assembled diagonal; the coarse levels' flags and
-    diagonals; inv = 1 / diag on fluid cells, 0 elsewhere (the padding ring is SOLID)."""
+    diagonals; inv = 1 / diag on fluid cells, 0 elsewhere (the padding ring is SOLID); box[lv]
+    = (i0, i1, j0, j1), the level's fluid cells' bounding box (the V-cycle works only there)."""
     flags[:] = SOLID
     diag[:] = 0.0
     inv[:] = 0.0
@@ -91,44 +93,61 @@ def build(flags0, m, cells, diag0, shape, off, flags, diag, inv):
                         d += 1.0
                 diag[c] = d
                 inv[c] = 1.0 / d
+    for lv in range(shape.shape[0]):
+        nxl, nyl, o = shape[lv, 0], shape[lv, 1], off[lv]
+        box[lv, 0] = nxl
+        box[lv, 1] = 0
+        box[lv, 2] = nyl
+        box[lv, 3] = 0
+        for i in range(nxl):
+            for j in range(nyl):
+                if flags[_at(o, nyl, i, j)] == FLUID:
+                    box[lv, 0] = min(box[lv, 0], i)
+                    box[lv, 1] = max(box[lv, 1], i + 1)
+                    box[lv, 2] = min(box[lv, 2], j)
+                    box[lv, 3] = max(box[lv, 3], j + 1)
+        if box[lv, 1] == 0:
+            box[lv, 0] = box[lv, 1] = box[lv, 2] = box[lv, 3] = 0
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def _gs_serial(inv, x, b, o, nxl, nyl, colour):
+def _gs_serial(inv, x, b, o, nyl, colour, i0, i1, j0, j1):
     w = nyl + 2
-    for i in range(nxl):
+    for i in range(i0, i1):
         c0 = _at(o, nyl, i, 0)
-        for j in range((i + colour) % 2, nyl, 2):
+        for j in range(j0 + (colour - i - j0) % 2, j1, 2):  # the cells with (i + j) % 2 == colour
             c = c0 + j
             x[c] = (b[c] + x[c - w] + x[c + w] + x[c - 1] + x[c + 1]) * inv[c]
 
 
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _gs_parallel(inv, x, b, o, nxl, nyl, colour):
+def _gs_parallel(inv, x, b, o, nyl, colour, i0, i1, j0, j1):
     w = nyl + 2
-    for i in prange(nxl):  # one colour's cells depend only on the other colour's
+    for i in prange(i0, i1):  # one colour's cells depend only on the other colour's
         c0 = _at(o, nyl, i, 0)
-        for j in range((i + colour) % 2, nyl, 2):
+        for j in range(j0 + (colour - i - j0) % 2, j1, 2):  # the cells with (i + j) % 2 == colour
             c = c0 + j
             x[c] = (b[c] + x[c - w] + x[c + w] + x[c - 1] + x[c + 1]) * inv[c]
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def _gs(inv, x, b, o, nxl, nyl, colour):
-    """One red-black Gauss-Seidel half-sweep (x = 0 stays off the fluid: inv = 0 there); on
-    all threads from PARALLEL_CELLS cells."""
-    if nxl * nyl >= PARALLEL_CELLS:
-        _gs_parallel(inv, x, b, o, nxl, nyl, colour)
+def _gs(inv, x, b, o, nyl, colour, box):
+    """One red-black Gauss-Seidel half-sweep over the level's fluid box (x = 0 stays off the
+    fluid: inv = 0 there); on all threads from PARALLEL_CELLS cells."""
+    i0, i1, j0, j1 = box[0], box[1], box[2], box[3]
+    if (i1 - i0) * (j1 - j0) >= PARALLEL_CELLS:
+        _gs_parallel(inv, x, b, o, nyl, colour, i0, i1, j0, j1)
     else:
-        _gs_serial(inv, x, b, o, nxl, nyl, colour)
+        _gs_serial(inv, x, b, o, nyl, colour, i0, i1, j0, j1)
 
 
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _restrict(diag, inv, x, b, o, nxl, nyl, co, cx, cy):
-    """Coarse b = sum of the fine fluid children's residuals (gathered per coarse cell)."""
+def _restrict(diag, inv, x, b, o, nxl, nyl, co, cy, cbox):
+    """Coarse b = sum of the fine fluid children's residuals (gathered per coarse cell of the
+    coarse level's fluid box: a coarse fluid cell has fluid children)."""
     w = nyl + 2
-    for ci in prange(cx):
-        for cj in range(cy):
+    for ci in prange(cbox[0], cbox[1]):
+        for cj in range(cbox[2], cbox[3]):
             s = 0.0
             for i in range(2 * ci, min(2 * ci + 2, nxl)):
                 for j in range(2 * cj, min(2 * cj + 2, nyl)):
@@ -139,17 +158,17 @@ def _restrict(diag, inv, x, b, o, nxl, nyl, co, cx, cy):
 
 
 @njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _prolong(inv, x, o, nxl, nyl, co, cy):
-    for i in prange(nxl):
+def _prolong(inv, x, o, nyl, co, cy, box):
+    for i in prange(box[0], box[1]):
         c0 = _at(o, nyl, i, 0)
-        for j in range(nyl):
+        for j in range(box[2], box[3]):
             c = c0 + j
             if inv[c] != 0.0:
                 x[c] += x[_at(co, cy, i // 2, j // 2)]
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def vcycle(shape, off, flags, diag, inv, x, b, r):
+def vcycle(shape, off, box, flags, diag, inv, x, b, r):
     """x = V-cycle(b) on all levels (b of level 0 given; the others are computed)."""
     nlev = shape.shape[0]
     for lv in range(nlev):
@@ -157,41 +176,40 @@ def vcycle(shape, off, flags, diag, inv, x, b, r):
         x[o:off[lv + 1]] = 0.0
         if lv == nlev - 1:
             for _ in range(COARSE_SWEEPS):
-                _gs(inv, x, b, o, nxl, nyl, 0)
-                _gs(inv, x, b, o, nxl, nyl, 1)
-                _gs(inv, x, b, o, nxl, nyl, 1)
-                _gs(inv, x, b, o, nxl, nyl, 0)
+                _gs(inv, x, b, o, nyl, 0, box[lv])
+                _gs(inv, x, b, o, nyl, 1, box[lv])
+                _gs(inv, x, b, o, nyl, 1, box[lv])
+                _gs(inv, x, b, o, nyl, 0, box[lv])
             break
         for _ in range(SWEEPS):
-            _gs(inv, x, b, o, nxl, nyl, 0)
-            _gs(inv, x, b, o, nxl, nyl, 1)
-        cx, cy, co = shape[lv + 1, 0], shape[lv + 1, 1], off[lv + 1]
-        _restrict(diag, inv, x, b, o, nxl, nyl, co, cx, cy)
+            _gs(inv, x, b, o, nyl, 0, box[lv])
+            _gs(inv, x, b, o, nyl, 1, box[lv])
+        _restrict(diag, inv, x, b, o, nxl, nyl, off[lv + 1], shape[lv + 1, 1], box[lv + 1])
     for lv in range(nlev - 2, -1, -1):
-        nxl, nyl, o = shape[lv, 0], shape[lv, 1], off[lv]
-        cy, co = shape[lv + 1, 1], off[lv + 1]
-        _prolong(inv, x, o, nxl, nyl, co, cy)
+        nyl, o = shape[lv, 1], off[lv]
+        _prolong(inv, x, o, nyl, off[lv + 1], shape[lv + 1, 1], box[lv])
         for _ in range(SWEEPS):
-            _gs(inv, x, b, o, nxl, nyl, 1)
-            _gs(inv, x, b, o, nxl, nyl, 0)
+            _gs(inv, x, b, o, nyl, 1, box[lv])
+            _gs(inv, x, b, o, nyl, 0, box[lv])
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def _precon(m, cells, ny, shape, off, flags, diag, inv, x, b, r, rin, z):
+def _precon(m, cells, ny, shape, off, box, flags, diag, inv, x, b, r, rin, z):
     b[:off[1]] = 0.0
     for k in range(m):
         b[_at(0, ny, cells[k, 0], cells[k, 1])] = rin[k]
-    vcycle(shape, off, flags, diag, inv, x, b, r)
+    vcycle(shape, off, box, flags, diag, inv, x, b, r)
     for k in range(m):
         z[k] = x[_at(0, ny, cells[k, 0], cells[k, 1])]
 
 
 @njit(fastmath=FASTMATH, cache=True)
-def mgpcg(flags0, m, cells, nbr, diag0, bvec, q, r, z, s, tmp, shape, off, flags, diag, inv, x, b, rr, tol, max_iter,
+def mgpcg(flags0, m, cells, nbr, diag0, bvec, q, r, z, s, tmp, shape, off, box, flags, diag, inv, x, b, rr, tol,
+          max_iter,
           warm=False):
     """Multigrid-preconditioned CG for A q = b (as `projection.pcg`: same returns)."""
     ny = flags0.shape[1]
-    build(flags0, m, cells, diag0, shape, off, flags, diag, inv)
+    build(flags0, m, cells, diag0, shape, off, box, flags, diag, inv)
     bmax = 0.0
     for k in range(m):
         bmax = max(bmax, abs(bvec[k]))
@@ -212,7 +230,7 @@ def mgpcg(flags0, m, cells, nbr, diag0, bvec, q, r, z, s, tmp, shape, off, flags
         rmax = max(rmax, abs(r[k]))
     if rmax <= tol * bmax:
         return 0, rmax / bmax
-    _precon(m, cells, ny, shape, off, flags, diag, inv, x, b, rr, r, z)
+    _precon(m, cells, ny, shape, off, box, flags, diag, inv, x, b, rr, r, z)
     sigma = 0.0
     for k in range(m):
         s[k] = z[k]
@@ -229,7 +247,7 @@ def mgpcg(flags0, m, cells, nbr, diag0, bvec, q, r, z, s, tmp, shape, off, flags
             rmax = _update(m, q, r, s, z, alpha)
         if rmax <= tol * bmax or not rmax == rmax:
             return it, rmax / bmax
-        _precon(m, cells, ny, shape, off, flags, diag, inv, x, b, rr, r, z)
+        _precon(m, cells, ny, shape, off, box, flags, diag, inv, x, b, rr, r, z)
         sigma_new = _dot_par(m, z, r) if par else _dot(m, z, r)
         beta = sigma_new / sigma
         sigma = sigma_new

@@ -153,7 +153,7 @@ def _solve(ws, opt, tol, max_iter, warm):
     if opt.pressure_solver == "mgpcg" or (opt.pressure_solver == "auto" and ws.m >= MULTIGRID_CELLS):
         H = ws.hierarchy
         return multigrid.mgpcg(ws.flags_solve, ws.m, ws.cells, ws.nbr, ws.diag, ws.b, ws.qc, ws.r, ws.zz, ws.s, ws.tmp,
-                               H.shape, H.off, H.flags, H.diag, H.inv, H.x, H.b, H.r, tol, max_iter, warm)
+                               H.shape, H.off, H.box, H.flags, H.diag, H.inv, H.x, H.b, H.r, tol, max_iter, warm)
     return projection.pcg(ws.m, ws.nbr, ws.diag, ws.b, ws.qc, ws.precon, ws.r, ws.zz, ws.s, ws.tmp, tol, max_iter,
                           warm)
 
