@@ -211,3 +211,11 @@ def test_nan_raises_solver_error():
     with pytest.raises(SolverError) as err:
         APICSolver(_pool(frames=5), (np.full((4, 2), np.nan), np.zeros((4, 2))))
     assert err.value.check == "nan"
+
+
+def test_idp_volume_option_holds_a_pool_at_rest():
+    scene = _pool(frames=20)
+    traj, solver, _ = run_frames(scene, options=APICOptions(volume="idp"))
+    assert traj.attrs["status"] == "ok"
+    assert late_speed(traj, scene.dx) < 0.05
+    assert volume_error(traj, solver.params.m, scene.dx, scene.shape).mean() < 0.003
