@@ -81,22 +81,22 @@ def advect(X, V, Vg_prev, Vg, dt, solid):
     return n_clipped
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(fastmath=FASTMATH, cache=True)
 def keep_out(X, V, solid):
     """Move particles that a position correction put into a solid back out; returns their count."""
     n = 0
-    for p in prange(X.shape[0]):
+    for p in range(X.shape[0]):
         n += _push_out(X, V, p, solid)
     return n
 
 
-@njit(parallel=True, fastmath=False, cache=True)  # FASTMATH's set together folds isfinite to True
+@njit(fastmath=False, cache=True)  # FASTMATH's set together folds isfinite to True
 def health(X, V):
     """(number of particles with a non-finite position or velocity, max speed, first bad index)."""
     n_bad = 0
     vmax = 0.0
     first = -1
-    for p in prange(X.shape[0]):
+    for p in range(X.shape[0]):
         a = X[p, 0] + X[p, 1] + V[p, 0] + V[p, 1]
         if not math.isfinite(a):
             n_bad += 1

@@ -86,8 +86,8 @@ def push_apart(X, nx, ny, start, order, r0, strength, dX):
     return n_close // 2
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(fastmath=FASTMATH, cache=True)
 def add_rows(X, dX):
-    for p in prange(X.shape[0]):
+    for p in range(X.shape[0]):
         X[p, 0] += dX[p, 0]
         X[p, 1] += dX[p, 1]

@@ -49,11 +49,11 @@ def solid_fraction(solid: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(fastmath=FASTMATH, cache=True)
 def classify(phi, flags, threshold):
     """Non-solid cells with particle volume fraction phi > threshold become FLUID, else AIR."""
     nx, ny = flags.shape
-    for i in prange(nx):
+    for i in range(nx):
         for j in range(ny):
             if flags[i, j] != SOLID:
                 flags[i, j] = FLUID if phi[i, j] > threshold else AIR
@@ -139,23 +139,23 @@ def extrapolate(u, u_old, valid, mark, layers):
                     valid[i, j] = FILLED
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(fastmath=FASTMATH, cache=True)
 def add_body_force(u, valid, a):
     """u += a on every face with a velocity of its own (valid 1), not on solid faces."""
     n0, n1 = u.shape
-    for i in prange(n0):
+    for i in range(n0):
         for j in range(n1):
             if valid[i, j] == OWN:
                 u[i, j] += a
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(fastmath=FASTMATH, cache=True)
 def add_body_force_solid(u, valid, flags, axis, a):
     """u += a on solid faces (valid 2), then again only away from the solid: gravity pulls a
     particle off the ceiling, not into the floor."""
     n0, n1 = u.shape
     nx, ny = flags.shape
-    for i in prange(n0):
+    for i in range(n0):
         for j in range(n1):
             if valid[i, j] != WALL:
                 continue

@@ -143,11 +143,11 @@ def pressure_field(flags, phi, q, out):
             out[i, j] = s / c if c > 0 else 0.0
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(fastmath=FASTMATH, cache=True)
 def divergence(flags, u, v, out):
     """Discrete divergence of the face velocities on fluid cells (0 elsewhere)."""
     nx, ny = flags.shape
-    for i in prange(nx):
+    for i in range(nx):
         for j in range(ny):
             out[i, j] = u[i + 1, j] - u[i, j] + v[i, j + 1] - v[i, j] if flags[i, j] == FLUID else 0.0
 

@@ -133,11 +133,11 @@ def _dpick(k, f):
     return f - 0.5
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
+@njit(fastmath=FASTMATH, cache=True)
 def idp_rhs(e, flags, out):
     """The IDP solve's right-hand side: the over-density, clipped to +-CLIP, on fluid cells."""
     nx, ny = flags.shape
-    for i in prange(nx):
+    for i in range(nx):
         for j in range(ny):
             out[i, j] = min(max(e[i, j], -CLIP), CLIP) if flags[i, j] == FLUID else 0.0
 
