@@ -8,8 +8,8 @@ measurement that chose the projection's linear solver.
 Scenes: the thesis dam break (512 particles, 1 thread) and the ~20k-particle dam break of the
 gridsim benchmark (docs/gridsim/scenes/dam_break_20k.toml, 2 threads). WCSPH runs through
 `nnsph.run.simulate`, APIC through `nnsph.apic.record.run_frames` (the same per-frame copy into
-a recorder); each after a 3-frame warm-up run, the fastest of `--repeats` runs counting (the
-machine is shared: the slower runs measure the neighbours). Target: APIC >= 10x WCSPH. Also: the per-operation
+a recorder); each after a 3-frame warm-up run, the runs taken in turns and the fastest of
+`--repeats` runs of each counting (the machine is shared: the slower runs measure the neighbours). Target: APIC >= 10x WCSPH. Also: the per-operation
 split of an APIC run (`Timers`), and the linear solvers on projection systems taken from both
 dam breaks mid-run: the compiled MIC(0)-PCG and multigrid-PCG against scipy's spsolve (SuperLU)
 and unpreconditioned scipy cg, to a relative residual of 1e-8. The CPU model is recorded in the JSON.
@@ -40,29 +40,31 @@ WARMUP = 3
 SCENE_20K = Path(__file__).resolve().parents[1] / "docs" / "gridsim" / "scenes" / "dam_break_20k.toml"
 
 
-def _wcsph(scene, frames: int, threads: int, repeats: int) -> dict:
+def _pair(scene, frames: int, threads: int, repeats: int) -> tuple[dict, dict]:
+    """WCSPH and APIC runs taken in turns (W, A, W, A, ...), so a change of load on the shared
+    machine hits both; the fastest run of each counts."""
     simulate(scene, frames=WARMUP, progress=False, threads=threads)
-    runs = [simulate(scene, frames=frames, progress=False, threads=threads) for _ in range(repeats)]
-    res = min(runs, key=lambda r: r.seconds)
-    sim = (res.trajectory.n_frames - 1) / scene.time.fps
-    return {"status": res.status, "frames": res.trajectory.n_frames, "steps": res.steps, "seconds": res.seconds,
-            "seconds_all": [r.seconds for r in runs], "sim_seconds_per_wall_second": sim / res.seconds,
-            "ms_per_frame": 1e3 * res.seconds / (res.trajectory.n_frames - 1)}
-
-
-def _apic(scene, frames: int, threads: int, repeats: int) -> dict:
     numba.set_num_threads(threads)
     run_frames(scene, WARMUP)
-    runs = [run_frames(scene, frames) for _ in range(repeats)]
-    traj, solver, seconds = min(runs, key=lambda r: r[2])
-    sim = (traj.n_frames - 1) / scene.time.fps
+    w_runs, a_runs = [], []
+    for _ in range(repeats):
+        w_runs.append(simulate(scene, frames=frames, progress=False, threads=threads))
+        numba.set_num_threads(threads)
+        a_runs.append(run_frames(scene, frames))
+    res = min(w_runs, key=lambda r: r.seconds)
+    sim = (res.trajectory.n_frames - 1) / scene.time.fps
+    wc = {"status": res.status, "frames": res.trajectory.n_frames, "steps": res.steps, "seconds": res.seconds,
+          "seconds_all": [r.seconds for r in w_runs], "sim_seconds_per_wall_second": sim / res.seconds,
+          "ms_per_frame": 1e3 * res.seconds / (res.trajectory.n_frames - 1)}
+    traj, solver, seconds = min(a_runs, key=lambda r: r[2])
     timers = Timers(enabled=True)  # a separate run for the split (sections cost ~1 us each)
     run_frames(scene, frames, solver=APICSolver(scene, timers=timers))
     split = {k: 1e3 * v / (frames - 1) for k, v in timers.total.items() if k != "step"}
-    return {"status": traj.attrs["status"], "frames": traj.n_frames, "steps": solver.steps, "seconds": seconds,
-            "seconds_all": [r[2] for r in runs], "sim_seconds_per_wall_second": sim / seconds,
-            "ms_per_frame": 1e3 * seconds / (traj.n_frames - 1), "steps_per_frame": solver.steps / (traj.n_frames - 1),
-            "n_clipped": solver.n_clipped, "ms_per_frame_by_operation": split}
+    ap = {"status": traj.attrs["status"], "frames": traj.n_frames, "steps": solver.steps, "seconds": seconds,
+          "seconds_all": [r[2] for r in a_runs], "sim_seconds_per_wall_second": sim / seconds,
+          "ms_per_frame": 1e3 * seconds / (traj.n_frames - 1), "steps_per_frame": solver.steps / (traj.n_frames - 1),
+          "n_clipped": solver.n_clipped, "ms_per_frame_by_operation": split}
+    return wc, ap
 
 
 def linear_solvers(scene, frames: int, repeats: int = 5) -> dict:
@@ -121,8 +123,7 @@ def main() -> None:
     runs, solvers = [], {}
     for scene, frames, threads in cases:
         n = len(initial_fluid(scene)[0])
-        wc = _wcsph(scene, frames, threads, a.repeats)
-        ap_ = _apic(scene, frames, threads, a.repeats)
+        wc, ap_ = _pair(scene, frames, threads, a.repeats)
         speedup = ap_["sim_seconds_per_wall_second"] / wc["sim_seconds_per_wall_second"]
         runs.append({"scene": scene.name, "n_fluid": n, "grid": list(scene.shape), "threads": threads,
                      "options": APICOptions().model_dump(), "wcsph": wc, "apic": ap_, "speedup": speedup})
