@@ -88,7 +88,7 @@ def grid_velocities(ws: Workspace, g: np.ndarray) -> None:
 
 
 def project(ws: Workspace, dt: float, opt, tol: float, max_iter: int) -> None:
-    """Step 3: divergence target, assembly, MIC(0)-PCG, velocity update."""
+    """Step 3: divergence target, assembly, the pressure solve (`_solve`), velocity update."""
     if opt.volume in ("off", "idp"):
         ws.target.fill(0.0)
     else:
@@ -171,7 +171,7 @@ def idp(ws: Workspace, opt, tol: float, max_iter: int) -> None:
     ws.m = projection.assemble(ws.flags_idp, ws.phi_all, ws.u_tmp, ws.v_tmp, ws.target, ws.index, ws.cells, ws.nbr,
                                ws.diag, ws.b)
     ws.flags_solve = ws.flags_idp
-    it, _ = _solve(ws, opt, tol, max_iter, False)
+    _solve(ws, opt, tol, max_iter, False)  # a failed solve leaves a partial correction, still a correction
     projection.to_grid(ws.m, ws.cells, ws.qc, ws.lam)
     projection.subtract_gradient(ws.flags_idp, ws.phi_all, ws.lam, ws.u_tmp, ws.v_tmp)
     volume.displace(ws.X, ws.u_tmp, ws.v_tmp, 2 * volume.MAX_SHIFT)
