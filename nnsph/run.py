@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 import nnsph
+from nnsph.grid.bspline import make_scratch, splat_bspline
 from nnsph.io.atomic import write_text
 from nnsph.io.trajectory import TRAJECTORY_FILE, FrameRecorder, Trajectory, TrajectoryWriter, write_trajectory
 from nnsph.scene.config import Scene, scene_to_toml
@@ -131,8 +132,11 @@ class FrameChecks:
     """The frame loop's health checks, the same for every solver (`nnsph.solver`): a non-finite
     recorded value; a fluid frozen while gravity acts (every velocity exactly zero and no
     position changed over a whole frame); for a solver that reports a pressure force, a force
-    identically zero after a frame of gravity while the fluid touches a wall (a fluid at a wall
-    under gravity is held by its pressure; at frame 0 a lattice at rest density may have none)."""
+    identically zero while gravity acts and some cell holds more than `COMPRESSED` times its
+    volume of fluid (quadratic B-spline volume fraction): a compressed fluid with no pressure
+    force. A free fall, a thin layer below rest density or a lattice at rest has none, rightly."""
+
+    COMPRESSED = 1.25
 
     FIELDS = ("position", "velocity", "pressure force", "density", "pressure")
 
@@ -140,13 +144,7 @@ class FrameChecks:
         self.gravity = bool(np.any(np.asarray(scene.g) != 0.0))
         self.reports_force = solver.reports_force
         self.x_prev = np.zeros((solver.n_fluid, 2))
-        self.dx = scene.dx
-        solid = np.pad(scene.solid_mask(), 1, constant_values=True)
-        near = solid.copy()  # cells with a solid among their 3 x 3 neighbours, domain edge included
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                near[1:-1, 1:-1] |= solid[1 + di:solid.shape[0] - 1 + di, 1 + dj:solid.shape[1] - 1 + dj]
-        self.near_solid = near[1:-1, 1:-1]
+        self.dx, self.shape = scene.dx, scene.shape
 
     def __call__(self, k: int, t: float, fr: Frame, step: int) -> None:
         for name, a in zip(self.FIELDS, (fr.x, fr.v, fr.f, fr.rho, fr.p)):
@@ -160,17 +158,17 @@ class FrameChecks:
                 raise SolverError(f"frozen-fluid check failed {where}: every fluid velocity is exactly 0 and no "
                                   "particle moved over the frame while gravity acts (a broken model or state)",
                                   step, "frozen")
-            if k > 0 and self.reports_force and all_zero(fr.f) and self._touches_wall(fr.x):
+            if self.reports_force and all_zero(fr.f) and (phi := self._fullest(fr.x)) > self.COMPRESSED:
                 raise SolverError(f"zero-force check failed {where}: the pressure force is exactly 0 on every "
-                                  "fluid particle while gravity acts and the fluid touches a wall (a saturated or "
-                                  "broken pressure model)", step, "zero-force")
+                                  f"fluid particle while gravity acts and a cell holds {phi:.2f} times its volume of "
+                                  "fluid (a saturated or broken pressure model)", step, "zero-force")
         self.x_prev[:] = fr.x
 
-    def _touches_wall(self, x: np.ndarray) -> bool:
-        nx, ny = self.near_solid.shape
-        i = np.clip((x[:, 0] / self.dx).astype(np.int64), 0, nx - 1)
-        j = np.clip((x[:, 1] / self.dx).astype(np.int64), 0, ny - 1)
-        return bool(self.near_solid[i, j].any())
+    def _fullest(self, x: np.ndarray) -> float:
+        """The largest fluid volume fraction of a cell (one particle per cell at rest)."""
+        phi = np.zeros(self.shape)
+        splat_bspline(x, np.ones(len(x)), self.dx, phi, make_scratch(self.shape))
+        return float(phi.max())
 
 
 def _static_attrs(scene: Scene, solver: Solver, name: str) -> dict:

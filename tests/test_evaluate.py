@@ -90,13 +90,13 @@ class ZeroForce(PressureModel):
 
 def test_a_zero_force_model_fails_its_run_and_every_bar(tmp_path):
     """A pressure model whose force is identically zero (a saturated network) while gravity
-    presses the fluid on the floor: the zero-force health check stops the run after frame 0,
-    and a failed run is never rated."""
+    presses the fluid on the floor: once a cell holds 1.25 times its volume, the zero-force
+    health check stops the run, and a failed run is never rated."""
     sc = tiny_scene()
     m = evaluate(sc, ZeroForce(), tmp_path / "z21", frames=21, progress=False, video=False)
     assert m["reference"]["status"] == "ok"
-    assert m["model"]["status"].startswith("zero-force check failed at frame 1")
-    assert m["model"]["n_frames"] == 1 and m["mse20"] is None
+    assert m["model"]["status"].startswith("zero-force check failed at frame"), m["model"]["status"]
+    assert 1 <= m["model"]["n_frames"] < 21 and m["mse20"] is None
     assert m["bars"]["status"]["pass"] is False
 
 
