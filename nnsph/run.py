@@ -132,9 +132,11 @@ class FrameChecks:
     """The frame loop's health checks, the same for every solver (`nnsph.solver`): a non-finite
     recorded value; a fluid frozen while gravity acts (every velocity exactly zero and no
     position changed over a whole frame); for a solver that reports a pressure force, a force
-    identically zero while gravity acts and some cell holds more than `COMPRESSED` times its
-    volume of fluid (quadratic B-spline volume fraction): a compressed fluid with no pressure
-    force. A free fall, a thin layer below rest density or a lattice at rest has none, rightly."""
+    that has been identically zero in every frame so far while gravity acts and some cell
+    holds more than `COMPRESSED` times its volume of fluid (quadratic B-spline volume fraction):
+    a fluid compressed by its weight that never had a pressure force (a saturated or broken
+    model). A free fall, a lattice at rest, or a working model whose force vanishes for a frame
+    (a thin settled layer, a falling clump) pass."""
 
     COMPRESSED = 1.25
 
@@ -143,6 +145,7 @@ class FrameChecks:
     def __init__(self, scene: Scene, solver: Solver):
         self.gravity = bool(np.any(np.asarray(scene.g) != 0.0))
         self.reports_force = solver.reports_force
+        self.had_force = False  # a nonzero pressure force in some frame so far
         self.x_prev = np.zeros((solver.n_fluid, 2))
         self.dx, self.shape = scene.dx, scene.shape
 
@@ -158,10 +161,13 @@ class FrameChecks:
                 raise SolverError(f"frozen-fluid check failed {where}: every fluid velocity is exactly 0 and no "
                                   "particle moved over the frame while gravity acts (a broken model or state)",
                                   step, "frozen")
-            if self.reports_force and all_zero(fr.f) and (phi := self._fullest(fr.x)) > self.COMPRESSED:
-                raise SolverError(f"zero-force check failed {where}: the pressure force is exactly 0 on every "
-                                  f"fluid particle while gravity acts and a cell holds {phi:.2f} times its volume of "
-                                  "fluid (a saturated or broken pressure model)", step, "zero-force")
+            if self.reports_force and not self.had_force:
+                self.had_force = not all_zero(fr.f)
+            if self.reports_force and not self.had_force and (phi := self._fullest(fr.x)) > self.COMPRESSED:
+                raise SolverError(f"zero-force check failed {where}: the pressure force has been exactly 0 on "
+                                  f"every fluid particle in every frame while gravity acts, and a cell holds "
+                                  f"{phi:.2f} times its volume of fluid (a saturated or broken pressure model)",
+                                  step, "zero-force")
         self.x_prev[:] = fr.x
 
     def _fullest(self, x: np.ndarray) -> float:

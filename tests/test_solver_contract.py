@@ -112,3 +112,22 @@ def test_zero_force_check_is_not_fooled_by_a_free_fall():
     scene = scene_from_dict({"name": "drop", "domain": {"cells": [40, 40]}, "time": {"frames": 4},
                              "fluid": [{"min": [15.0, 25.0], "max": [19.0, 29.0]}]})
     assert simulate(scene, build_solver(scene, "grid_eos"), progress=False).ok
+
+
+def test_a_thesis_model_with_a_zero_output_layer_fails_the_run(tmp_path):
+    """An MLP whose output layer is zero (what saturated weights whose constant output the bias
+    removal cancels amount to) gives an exactly zero force: the dam break's column falls
+    through itself and the zero-force check stops the run (it used to end "ok")."""
+    import torch
+
+    from nnsph.models.modelfile import bundled_model_path
+
+    payload = torch.load(bundled_model_path("thesis"), weights_only=True)
+    last = max(int(k.split(".")[1]) for k in payload["state_dict"])
+    for k in (f"linears.{last}.weight", f"linears.{last}.bias"):
+        payload["state_dict"][k].zero_()
+    torch.save(payload, tmp_path / "model.pt")
+    scene = load_scene("dam_break")
+    res = simulate(scene, build_solver(scene, str(tmp_path)), frames=60, progress=False)
+    assert res.status.startswith("zero-force check failed at frame"), res.status
+    assert np.abs(res.trajectory.pressure_forces).max() == 0.0
