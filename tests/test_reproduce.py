@@ -37,8 +37,8 @@ def test_reproduce_quick_writes_report_and_resumes(tmp_path):
     assert "training" not in r.output and "evaluating" not in r.output
 
 
-def test_demo_shows_wcsph_gridsim_and_thesis_with_bars(tmp_path):
-    """The demo on a shortened dam break: three solvers side by side, the bars of both models."""
+def test_demo_shows_wcsph_apic_gridsim_and_thesis_with_bars(tmp_path):
+    """The demo on a shortened dam break: four solvers side by side, the bars and speed of each."""
     import imageio_ffmpeg
 
     r = runner.invoke(app, ["demo", "--out", str(tmp_path / "demo"), "--frames", "4", "--ensemble", "2",
@@ -49,15 +49,20 @@ def test_demo_shows_wcsph_gridsim_and_thesis_with_bars(tmp_path):
               "timing.md"):
         assert (demo / f).stat().st_size > 0, f
     result = json.loads((demo / "comparison.json").read_text())
-    assert result["models"] == {"gridsim": "gridsim", "thesis": "thesis"} and result["members"] == 2
-    bars = {m: result["results"]["dam_break"]["models"][m]["bars"] for m in ("gridsim", "thesis")}
-    for m, label in (("gridsim", "gridsim"), ("thesis", "thesis model 3 (default)")):
+    assert result["models"] == {"apic": "apic", "gridsim": "gridsim", "thesis": "thesis"} and result["members"] == 2
+    bars = {m: result["results"]["dam_break"]["models"][m]["bars"] for m in ("apic", "gridsim", "thesis")}
+    for m, label in (("apic", "apic"), ("gridsim", "gridsim"), ("thesis", "thesis model 3 (default)")):
         passed = sum(b["pass"] is True for b in bars[m].values())
         assert f"{label:24s} {passed}/{len(bars[m])}" in r.output
     reader = imageio_ffmpeg.read_frames(str(demo / "side_by_side.mp4"))
     meta = next(reader)
-    assert meta["size"][0] == 3 * meta["size"][1]  # WCSPH | gridsim | thesis, square panels
-    assert "= " in r.output and "x WCSPH" in r.output and "thesis: 3.98x" in r.output
+    assert meta["size"][0] == 4 * meta["size"][1]  # WCSPH | apic | gridsim | thesis, square panels
+    speed = json.loads((demo / "speed.json").read_text())
+    assert [s["solver"] for s in speed] == ["apic", "gridsim"]
+    for s in speed:
+        line = f"{s['solver']} {s['model']['sim_seconds_per_wall_second']:.2f} = {s['speedup']:.1f}x WCSPH"
+        assert line in r.output
+    assert "thesis: 3.98x" in r.output
 
 
 def test_stage_keys_survive_new_default_fields(tmp_path):
