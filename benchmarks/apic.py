@@ -7,7 +7,7 @@ measurement that chose the projection's linear solver.
 
 Scenes: the thesis dam break (512 particles, 1 thread) and the ~20k-particle dam break of the
 gridsim benchmark (docs/gridsim/scenes/dam_break_20k.toml, 2 threads). WCSPH runs through
-`nnsph.run.simulate`, APIC through `nnsph.apic.record.run_frames` (the same per-frame copy into
+`nnsph.run.simulate`, APIC through the same frame loop (the same per-frame copy into
 a recorder); each after a 3-frame warm-up run, the runs taken in turns and the fastest of
 `--repeats` runs of each counting (the machine is shared: the slower runs measure the neighbours). Target: APIC >= 10x WCSPH. Also: the per-operation
 split of an APIC run (`Timers`), and the linear solvers on projection systems taken from both
@@ -26,7 +26,6 @@ import numpy as np
 
 from nnsph.apic import step
 from nnsph.apic import multigrid, projection
-from nnsph.apic.record import run_frames
 from nnsph.apic.solver import APICOptions, APICSolver
 from nnsph.eval.compare import host_cpu
 from nnsph.io.atomic import write_json
@@ -40,17 +39,24 @@ WARMUP = 3
 SCENE_20K = Path(__file__).resolve().parents[1] / "docs" / "gridsim" / "scenes" / "dam_break_20k.toml"
 
 
+
+def run_frames(scene, frames=None, options=APICOptions(), initial=None, solver=None, threads=None):
+    """(trajectory, solver, seconds of the frame loop) of an APIC run through the one frame loop."""
+    res = simulate(scene, solver or APICSolver(scene, initial, options), frames=frames, progress=False,
+                   threads=threads)
+    return res.trajectory, res.solver, res.seconds
+
 def _pair(scene, frames: int, threads: int, repeats: int) -> tuple[dict, dict]:
     """WCSPH and APIC runs taken in turns (W, A, W, A, ...), so a change of load on the shared
     machine hits both; the fastest run of each counts."""
     simulate(scene, frames=WARMUP, progress=False, threads=threads)
     numba.set_num_threads(threads)
-    run_frames(scene, WARMUP)
+    run_frames(scene, WARMUP, threads=threads)
     w_runs, a_runs = [], []
     for _ in range(repeats):
         w_runs.append(simulate(scene, frames=frames, progress=False, threads=threads))
         numba.set_num_threads(threads)
-        a_runs.append(run_frames(scene, frames))
+        a_runs.append(run_frames(scene, frames, threads=threads))
     res = min(w_runs, key=lambda r: r.seconds)
     sim = (res.trajectory.n_frames - 1) / scene.time.fps
     wc = {"status": res.status, "frames": res.trajectory.n_frames, "steps": res.steps, "seconds": res.seconds,
@@ -58,7 +64,7 @@ def _pair(scene, frames: int, threads: int, repeats: int) -> tuple[dict, dict]:
           "ms_per_frame": 1e3 * res.seconds / (res.trajectory.n_frames - 1)}
     traj, solver, seconds = min(a_runs, key=lambda r: r[2])
     timers = Timers(enabled=True)  # a separate run for the split (sections cost ~1 us each)
-    run_frames(scene, frames, solver=APICSolver(scene, timers=timers))
+    run_frames(scene, frames, solver=APICSolver(scene, timers=timers), threads=threads)
     split = {k: 1e3 * v / (frames - 1) for k, v in timers.total.items() if k != "step"}
     ap = {"status": traj.attrs["status"], "frames": traj.n_frames, "steps": solver.steps, "seconds": seconds,
           "seconds_all": [r[2] for r in a_runs], "sim_seconds_per_wall_second": sim / seconds,

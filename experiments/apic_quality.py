@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nnsph.apic.record import run_frames
-from nnsph.apic.solver import APICOptions
+from nnsph.apic.solver import APICOptions, APICSolver
 from nnsph.eval.bars import quality_bars
 from nnsph.eval.metrics import jsonable, pair_metrics, run_metrics
 from nnsph.eval.single import flow_direction
@@ -37,6 +36,13 @@ SCENES = ("dam_break", "resting_fluid", "falling_fluid", "block_into_pool", "two
 SHOWN = ("late_speed", "volume_error_mean", "nn_distance_q05", "clamped_fraction", "ejected_fraction",
          "density_error_mean")
 
+
+
+def run_frames(scene, frames=None, options=APICOptions(), initial=None, solver=None, threads=None):
+    """(trajectory, solver, seconds of the frame loop) of an APIC run through the one frame loop."""
+    res = simulate(scene, solver or APICSolver(scene, initial, options), frames=frames, progress=False,
+                   threads=threads)
+    return res.trajectory, res.solver, res.seconds
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -13,9 +13,9 @@ import pytest
 from pydantic import ValidationError
 
 from nnsph.apic import mac, multigrid, projection, step
-from nnsph.apic.record import run_frames
 from nnsph.apic.solver import APICOptions, APICSolver
 from nnsph.eval.single import escaped, in_solids, late_speed, volume_error
+from nnsph.run import simulate
 from nnsph.scene.config import scene_from_dict
 from nnsph.scene.seeding import initial_fluid
 from nnsph.solver import SolverError
@@ -26,6 +26,13 @@ _spec = importlib.util.spec_from_file_location("dam_break_validation",
 dam_break = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(dam_break)
 
+
+
+def run_frames(scene, frames=None, options=APICOptions(), initial=None, solver=None, threads=None):
+    """(trajectory, solver, seconds of the frame loop) of an APIC run through the one frame loop."""
+    res = simulate(scene, solver or APICSolver(scene, initial, options), frames=frames, progress=False,
+                   threads=threads)
+    return res.trajectory, res.solver, res.seconds
 
 def _pool(nx=24, ny=16, depth=10, frames=60):
     return scene_from_dict({"name": "apic_pool", "domain": {"cells": [nx, ny]},

@@ -131,3 +131,15 @@ def test_a_thesis_model_with_a_zero_output_layer_fails_the_run(tmp_path):
     res = simulate(scene, build_solver(scene, str(tmp_path)), frames=60, progress=False)
     assert res.status.startswith("zero-force check failed at frame"), res.status
     assert np.abs(res.trajectory.pressure_forces).max() == 0.0
+
+
+def test_the_frame_scans_find_nan_and_inf():
+    from nnsph.util.checks import all_zero, non_finite_rows, same_values
+
+    a = np.zeros((6, 2))
+    assert non_finite_rows(a) == (0, -1) and all_zero(a) and same_values(a, a.copy())
+    a[4, 1], a[2, 0] = np.nan, -np.inf
+    assert non_finite_rows(a) == (2, 2) and not all_zero(a)
+    b = np.zeros((6, 2))
+    b[5, 0] = 1e-300
+    assert not all_zero(b) and not same_values(b, np.zeros((6, 2)))

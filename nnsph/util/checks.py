@@ -1,4 +1,5 @@
-"""Allocation-free scans of per-particle arrays for the frame loop's health checks."""
+"""Allocation-free scans of per-particle arrays for the frame loop's health checks, compiled
+without fastmath: combined, its flags may fold ``isfinite`` to True (`nnsph.util.fastmath`)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,9 @@ import math
 
 from numba import njit
 
-from nnsph.util.fastmath import NAN_SAFE
 
 
-@njit(fastmath=NAN_SAFE, cache=True)
+@njit(cache=True)
 def non_finite_rows(a):
     """(rows of a [n, k] holding a NaN or inf, the first such row or -1)."""
     count, first = 0, -1
@@ -23,7 +23,7 @@ def non_finite_rows(a):
     return count, first
 
 
-@njit(fastmath=NAN_SAFE, cache=True)
+@njit(cache=True)
 def all_zero(a):
     """Whether every entry of a [n, k] is exactly 0."""
     for i in range(a.shape[0]):
@@ -33,7 +33,7 @@ def all_zero(a):
     return True
 
 
-@njit(fastmath=NAN_SAFE, cache=True)
+@njit(cache=True)
 def same_values(a, b):
     """Whether a and b [n, k] are equal entry by entry."""
     for i in range(a.shape[0]):
