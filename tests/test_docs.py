@@ -172,3 +172,15 @@ def test_history_names_the_default_model_the_code_has():
     text = " ".join(HISTORY.split())
     assert "until the learned grid simulator replaced it" not in text
     assert "`--model thesis`; the default of `--solver neural`" in text  # nnsph.pressure.factory.DEFAULT
+
+
+def test_the_apic_table_quotes_its_comparison_json():
+    res = _json("docs/apic/comparison/comparison.json")
+    section = _section(README, "### The APIC grid fluid")
+    lines = [line for line in section.splitlines() if line.startswith("|") and not line.startswith("|---")]
+    row = [c.strip() for c in lines[1].strip().strip("|").split("|")]
+    totals = {m: sum(_passed(res, m, s) for s in res["scenes"]) for m in res["models"]}
+    everywhere = sum(_passed(res, "apic", s) == 12 for s in res["scenes"])
+    assert row == [f"{totals['apic']} (all 12 on {everywhere} of {len(res['scenes'])} scenes)",
+                   str(totals["grid_eos"]), str(totals["thesis"]), str(totals["gridsim"]), str(totals["oracle"])]
+    assert f"{totals['apic']} of 96 bars" in README
