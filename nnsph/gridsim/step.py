@@ -15,8 +15,8 @@ For particles at x [n, 2] with step-average velocity V and previous one V' (`nns
 6. volume corrector (`nnsph.gridsim.corrector`), projection again; V' <- V, V <- V_new.
 
 The network runs in torch (float32, inference mode) or, with ``engine="onnx"``, through ONNX
-Runtime on the exported graph (`nnsph.models.inference`; the same float32 network, 2.7x faster
-per call on the dam break's window); everything else in Numba (float64).
+Runtime on the exported graph (`nnsph.models.inference`; the same float32 network, faster per
+call at these window sizes); everything else in Numba (float64).
 """
 
 from __future__ import annotations

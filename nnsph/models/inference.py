@@ -1,7 +1,7 @@
 """Inference of a frozen network through ONNX Runtime: the graph exported once per process and
 weight set, run on one thread. At the learned grid simulator's window sizes torch's per-call
-overhead dominates eager mode (`benchmarks/results/gridnet_inference.json`: 1.69 ms eager,
-0.62 ms ONNX Runtime on the 64 x 36 dam-break window; 18.2 ms and 9.9 ms at 256 x 160).
+overhead dominates eager mode (measured in docs/gridsim.md, "With the forward pass through ONNX
+Runtime").
 
 `onnx_forward(net, channels)` returns a callable z (1, C, nx, ny) float32 -> (1, C', nx, ny)
 float32, or None where onnxruntime or onnx is not installed (the caller keeps torch).
