@@ -51,8 +51,7 @@ def run_demo(out: Path, frames: int | None = None, console: Console | None = Non
     models = {name: name for name in (GRIDSIM, THESIS) if bundled_model_path(name).is_file()}
     if not models:
         return _wcsph_only(scene, out, console)
-    if _has_apic():
-        models = {APIC: APIC, **models}
+    models = {APIC: APIC, **models}
     command = "nnsph demo" + (f" --frames {frames}" if frames else "")
     result = compare(models, {scene.name: scene}, out, ensemble=ensemble, workers=workers, command=command)
     names = [REFERENCE, *models]
@@ -93,13 +92,6 @@ def _speed(scene, out: Path, solvers: list[str]) -> list[dict]:
     write_json(out / "speed.json", speed)
     return speed
 
-
-def _has_apic() -> bool:
-    try:
-        import nnsph.apic.solver  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def _timing(scene, out: Path, bench_steps: int | None) -> dict:

@@ -25,10 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from pydantic import ValidationError
+
+from nnsph.apic.solver import APICOptions, APICSolver
 from nnsph.gridsim.solver import GridSimSolver
 from nnsph.models.modelfile import BUNDLED, load_model
 from nnsph.pressure.factory import PRESETS, model_file, pressure_model
-from nnsph.scene.config import Scene
+from nnsph.scene.config import Scene, format_validation
 from nnsph.simulation import ParticleSolver
 from nnsph.solver import Solver
 from nnsph.sph.params import SPHParams
@@ -105,14 +108,6 @@ def build_solver(scene: Scene, spec: str | Path = WCSPH, initial: tuple[np.ndarr
 
 
 def _apic(scene: Scene, spec, options: dict, initial, timers) -> Solver:
-    try:
-        from nnsph.apic.solver import APICOptions, APICSolver
-    except ImportError:
-        raise SolverSpecError("solver 'apic' is not available in this build") from None
-    from pydantic import ValidationError
-
-    from nnsph.scene.config import format_validation
-
     try:
         opts = APICOptions(**options)
     except ValidationError as err:

@@ -13,8 +13,6 @@ BUNDLED_SOLVERS = [s for s in SOLVERS if s != "unet"]  # unet has no bundled mod
 
 @pytest.mark.parametrize("solver", BUNDLED_SOLVERS)
 def test_every_bundled_solver_runs_three_frames_from_a_notebook(solver):
-    if solver == "apic":
-        pytest.importorskip("nnsph.apic.solver")
     scene = nnsph.load_scene("dam_break")
     traj = nnsph.simulate(scene, solver=solver, frames=3)
     n = int(traj.fluid.sum())
