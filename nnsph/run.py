@@ -29,7 +29,7 @@ from nnsph.pressure.base import PressureModel
 from nnsph.simulation import ParticleSolver
 from nnsph.solver import Frame, Solver, SolverError
 from nnsph.sph.params import SPHParams
-from nnsph.util.checks import all_zero, non_finite_rows, same_values
+from nnsph.util.checks import all_zero, max_abs, non_finite_rows, same_values
 from nnsph.util.timers import Timers
 
 OK, INTERRUPTED = "ok", "interrupted"  # run statuses; a failed run's status is its diagnostic
@@ -131,7 +131,8 @@ class _FrameSink:
 class FrameChecks:
     """The frame loop's health checks, the same for every solver (`nnsph.solver`): a non-finite
     recorded value; a fluid frozen while gravity acts (every velocity exactly zero and no
-    position changed over a whole frame); for a solver that reports a pressure force, a force
+    position changed over a whole frame); for a solver that reports a pressure force, one above
+    `FORCE_FACTOR` m c0^2 / h (no weakly compressible fluid's pressure comes near it), and a force
     that has been identically zero in every frame so far while gravity acts and some cell
     holds more than `COMPRESSED` times its volume of fluid (quadratic B-spline volume fraction):
     a fluid compressed by its weight that never had a pressure force (a saturated or broken
@@ -139,6 +140,7 @@ class FrameChecks:
     (a thin settled layer, a falling clump) pass."""
 
     COMPRESSED = 1.25
+    FORCE_FACTOR = 1e3  # a pressure acceleration above 1000 c0^2 / h is no fluid's
 
     FIELDS = ("position", "velocity", "pressure force", "density", "pressure")
 
@@ -148,6 +150,8 @@ class FrameChecks:
         self.had_force = False  # a nonzero pressure force in some frame so far
         self.x_prev = np.zeros((solver.n_fluid, 2))
         self.dx, self.shape = scene.dx, scene.shape
+        P = SPHParams.from_scene(scene)
+        self.max_force = self.FORCE_FACTOR * solver.attrs().get("particle_mass", P.m) * P.c0 ** 2 / P.h
 
     def __call__(self, k: int, t: float, fr: Frame, step: int) -> None:
         for name, a in zip(self.FIELDS, (fr.x, fr.v, fr.f, fr.rho, fr.p)):
@@ -156,6 +160,10 @@ class FrameChecks:
                 raise SolverError(f"NaN check failed at frame {k} (t = {t:.4f} s, step {step}): non-finite {name} "
                                   f"({a[first]}) at particle {first}, {n_bad} particle(s) in all", step, "nan")
         where = f"at frame {k} (t = {t:.4f} s, step {step})"
+        if self.reports_force and (f_max := max_abs(fr.f)) > self.max_force:
+            raise SolverError(f"force check failed {where}: a pressure force of {f_max:.3g} exceeds "
+                              f"{self.FORCE_FACTOR:g} m c0^2 / h = {self.max_force:.3g} (a broken pressure model)",
+                              step, "force")
         if self.gravity and len(fr.x):
             if k > 0 and all_zero(fr.v) and same_values(fr.x, self.x_prev):
                 raise SolverError(f"frozen-fluid check failed {where}: every fluid velocity is exactly 0 and no "

@@ -143,3 +143,24 @@ def test_the_frame_scans_find_nan_and_inf():
     b = np.zeros((6, 2))
     b[5, 0] = 1e-300
     assert not all_zero(b) and not same_values(b, np.zeros((6, 2)))
+
+
+def test_an_absurd_pressure_force_fails_the_run(tmp_path):
+    """Thesis weights scaled by 1e30 give forces of ~1e35 that collision enforcement hides (the
+    run used to end "ok" with 79% of particle-steps clamped): the force check stops it at the
+    first frame that shows one; WCSPH's own forces stay far below the limit."""
+    import torch
+
+    from nnsph.models.modelfile import bundled_model_path
+    from nnsph.run import FrameChecks
+
+    payload = torch.load(bundled_model_path("thesis"), weights_only=True)
+    for t in payload["state_dict"].values():
+        t.mul_(1e30)
+    torch.save(payload, tmp_path / "model.pt")
+    scene = load_scene("dam_break")
+    res = simulate(scene, build_solver(scene, str(tmp_path)), frames=30, progress=False)
+    assert res.status.startswith("force check failed at frame"), res.status
+    wc = simulate(scene, build_solver(scene, "wcsph"), frames=30, progress=False)
+    limit = FrameChecks(scene, build_solver(scene, "wcsph")).max_force
+    assert wc.ok and np.abs(wc.trajectory.pressure_forces).max() < 1e-2 * limit

@@ -41,3 +41,14 @@ def same_values(a, b):
             if a[i, j] != b[i, j]:
                 return False
     return True
+
+
+@njit(cache=True)
+def max_abs(a):
+    """The largest |entry| of a [n, k] (0 for an empty array)."""
+    m = 0.0
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if abs(a[i, j]) > m:
+                m = abs(a[i, j])
+    return m
