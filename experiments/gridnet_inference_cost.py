@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import tempfile
 import time
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nnsph.eval.compare import host_cpu
 from nnsph.models.modelfile import bundled_model_path, load_model
 
 
@@ -34,16 +34,6 @@ def timed(fn, z, warmup: int, calls: int) -> float:
         fn(z)
         ts.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(ts)
-
-
-def cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:
@@ -92,7 +82,7 @@ def main() -> None:
             row["onnx_error"] = f"{type(exc).__name__}: {str(exc)[:200]}"
         rows.append(row)
         print(json.dumps(row))
-    result = {"cpu": cpu(), "threads": 1, "torch": torch.__version__, "rows": rows}
+    result = {"cpu": host_cpu(), "threads": 1, "torch": torch.__version__, "rows": rows}
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps(result, indent=1) + "\n")
