@@ -5,14 +5,13 @@ and its loading. `nnsph.data.generate` plans and runs what a config asks for.
 
 from __future__ import annotations
 
-import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
-from nnsph.io.text import UnreadableFileError, read_text
+from nnsph.io.text import read_toml
 from nnsph.scene.config import Integer, Number, format_validation
 
 
@@ -99,12 +98,7 @@ def load_config(name_or_path: str | Path) -> tuple[GenerateConfig, Path]:
         p = cfgs[str(name_or_path)]
     if not p.exists():
         raise GenerateConfigError(f"{p}: no such config file")
-    try:
-        data = tomllib.loads(read_text(p, "generation config (TOML)"))
-    except UnreadableFileError as err:
-        raise GenerateConfigError(str(err)) from None
-    except tomllib.TOMLDecodeError as err:
-        raise GenerateConfigError(f"{p}: not valid TOML: {err}") from None
+    data = read_toml(p, "generation config (TOML)", GenerateConfigError)
     try:
         cfg = GenerateConfig.model_validate(data)
     except ValidationError as err:

@@ -9,29 +9,19 @@ scene before a run (`check_scene`): a mismatch is refused with the differing key
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from nnsph.models.modelfile import ModelFileError, ModelSpecError
-from nnsph.scene.config import format_validation
+from nnsph.scene.config import Integer, Number, format_validation
 
 KERNEL = "quadratic_bspline"
 EVEN_INPUTS = ("phi", "u_y", "u_prev_y", "solid")  # mirror-even input channels
 ODD_INPUTS = ("u_x", "u_prev_x")                    # mirror-odd input channels
 OUTPUTS = ("velocity", "pressure")
 RUNTIME_OPTIONS = ("flip", "cfl", "corrector_iterations", "corrector_beta", "corrector_walls")
-
-
-def _number(v):
-    if isinstance(v, (bool, str)) or v is None:
-        raise ValueError(f"expected a number, not a {type(v).__name__}")
-    return v
-
-
-Number = Annotated[float, BeforeValidator(_number), Field(allow_inf_nan=False)]
-Integer = Annotated[int, BeforeValidator(_number)]
 
 
 class GridSimSpec(BaseModel):

@@ -33,3 +33,16 @@ def read_text(path: str | os.PathLike, what: str = "file") -> str:
     except UnicodeDecodeError as exc:
         raise UnreadableFileError(f"{path}: is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
                                   f"expected a {what}") from None
+
+
+def read_toml(path: str | os.PathLike, what: str, error: type[Exception]) -> dict:
+    """The TOML table of `path` (`read_text` checks); any failure raises `error` with a message
+    naming the file."""
+    import tomllib
+
+    try:
+        return tomllib.loads(read_text(path, what))
+    except UnreadableFileError as err:
+        raise error(str(err)) from None
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{path}: not valid TOML: {err}") from None

@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, ValidationError, field_validator, \
     model_validator
 
-from nnsph.io.text import UnreadableFileError, read_text
+from nnsph.io.text import read_toml
 
 
 class SceneError(ValueError):
@@ -348,12 +348,7 @@ def resolve_scene_path(name_or_path: str | Path) -> Path:
 def load_scene(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
     """Load a bundled scene by name or a TOML file, apply overrides, validate."""
     path = resolve_scene_path(name_or_path)
-    try:
-        data = tomllib.loads(read_text(path, "scene file (TOML)"))
-    except UnreadableFileError as err:
-        raise SceneError(str(err)) from None
-    except tomllib.TOMLDecodeError as err:
-        raise SceneError(f"{path}: not valid TOML: {err}") from None
+    data = read_toml(path, "scene file (TOML)", SceneError)
     data = apply_overrides(data, overrides)
     return scene_from_dict(data, source=str(path), default_name=path.stem)
 
